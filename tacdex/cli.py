@@ -1,0 +1,87 @@
+"""The ``tacdex`` command line: one subcommand per job.
+
+Each subsystem registers its own subcommands from a small ``cli`` module of its own (listed
+in :data:`COMMAND_MODULES`), so this file stays a dispatcher. Heavy imports happen inside
+the command functions, so ``tacdex --help`` is fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import importlib
+import os
+import sys
+
+from tacdex.errors import TacdexError
+
+#: Modules that expose ``register(subparsers)``; each adds its subcommands and sets
+#: ``func`` (a callable taking the parsed ``argparse.Namespace`` and returning an exit code).
+COMMAND_MODULES: tuple[str, ...] = (
+    "tacdex.demo",
+    "tacdex.sim.cli",
+    "tacdex.bench",
+    "tacdex.perception.cli",
+    "tacdex.datasets.cli",
+    "tacdex.control.cli",
+    "tacdex.control.pusher_slider.cli",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the full ``tacdex`` argument parser from every registered module."""
+    parser = argparse.ArgumentParser(
+        prog="tacdex",
+        description="Tactile perception and control with simulated GelSlim sensors.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:  # TODO(lead): remove once every module exists
+            if exc.name != name:
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def quiet_import_pybullet() -> None:
+    """Import pybullet with its C-level stdout banner sent to stderr.
+
+    pybullet prints its build time on stdout at import, which would corrupt the JSON that
+    commands print there; importing it once here, with stdout's descriptor pointed at
+    stderr, keeps stdout clean for every later import.
+    """
+    if "pybullet" in sys.modules:
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        import pybullet  # noqa: F401
+
+        libc = ctypes.CDLL(None)
+        libc.fflush(None)
+    except OSError:  # pragma: no cover - no libc to flush (non-POSIX)
+        pass
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``tacdex`` console script; returns the process exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    quiet_import_pybullet()
+    try:
+        return int(args.func(args) or 0)
+    except TacdexError as exc:
+        print(f"tacdex {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

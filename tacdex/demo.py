@@ -1,0 +1,61 @@
+"""``tacdex demo``: the main job with sensible defaults.
+
+Today: a scripted press / slide / twist of a box edge against a simulated GelSlim 3.0,
+written as a rerun recording (.rrd) and a PNG contact sheet (RGB with the true contact line,
+depth, marker flow over the stick/slip masks); prints their paths and a summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``demo`` command."""
+    d = sub.add_parser(
+        "demo",
+        help="run the demo: press / slide / twist a box edge on a simulated GelSlim",
+        description="Render a scripted box-edge interaction; write an .rrd and a contact sheet.",
+    )
+    d.add_argument(
+        "--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default ./out)"
+    )
+    d.add_argument("--seed", type=int, default=0, metavar="S", help="seed of all randomness")
+    d.add_argument("--frames", type=int, default=60, metavar="N", help="slide/twist frames")
+    d.set_defaults(func=_demo)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from tacdex.sim import ImageOptions, ScriptedPress, SlipState, render_scripted
+    from tacdex.viz.contact_sheet import contact_sheet
+    from tacdex.viz.rerun_log import write_recording
+
+    scenario = ScriptedPress(
+        object="box",
+        size_mm=(30.0, 30.0, 30.0),
+        rpy_rad=(math.pi / 4, 0.0, math.radians(30.0)),
+        press_m=0.6e-3,
+        slide_m=(0.0015, 0.0015),
+        twist_rad=math.radians(6.0),
+        friction=0.5,
+        frames=args.frames,
+        approach_frames=15,
+    )
+    frames = render_scripted(scenario, options=ImageOptions.noisy(), seed=args.seed)
+    rrd = write_recording(frames, args.out / "demo.rrd")
+    png = contact_sheet(frames, args.out / "demo_contact_sheet.png", rows=4)
+    states = np.bincount([f.slip_state for f in frames], minlength=4)
+    summary = {
+        "rrd": str(rrd),
+        "contact_sheet": str(png),
+        "frames": len(frames),
+        "slip_states": {SlipState(i).name.lower(): int(n) for i, n in enumerate(states)},
+        "max_normal_force_n": round(max(f.normal_force_n for f in frames), 3),
+    }
+    print(json.dumps(summary, indent=2))
+    return 0

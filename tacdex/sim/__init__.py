@@ -1,0 +1,53 @@
+"""Simulated GelSlim sensors: the engine-agnostic sensor model and its pybullet adapter.
+
+Start with :class:`GelSlimModel` (render a frame from an object's pose in the sensor frame),
+:class:`PybulletGelSlim` (the same sensor mounted on a pybullet body) or
+:func:`render_scripted` (press / slide / twist scenarios, as ``tacdex sim render`` runs).
+"""
+
+from tacdex.sim.config import (
+    ImageOptions,
+    Light,
+    SensorConfig,
+    gelsight_mini,
+    gelslim3,
+    sensor_config,
+)
+from tacdex.sim.frame import (
+    PER_FRAME_KEYS,
+    STATIC_KEYS,
+    SlipState,
+    TactileFrame,
+    TactileSensor,
+    stack_frames,
+)
+from tacdex.sim.pybullet_sensor import PybulletGelSlim, create_object, create_palm
+from tacdex.sim.scripted import ScriptedPress, render_scripted
+from tacdex.sim.sensor_model import GelSlimModel
+from tacdex.sim.shapes import Box, Cylinder, Shape, Sphere, make_shape
+
+__all__ = [
+    "PER_FRAME_KEYS",
+    "STATIC_KEYS",
+    "Box",
+    "Cylinder",
+    "GelSlimModel",
+    "ImageOptions",
+    "Light",
+    "PybulletGelSlim",
+    "ScriptedPress",
+    "SensorConfig",
+    "Shape",
+    "SlipState",
+    "Sphere",
+    "TactileFrame",
+    "TactileSensor",
+    "create_object",
+    "create_palm",
+    "gelsight_mini",
+    "gelslim3",
+    "make_shape",
+    "render_scripted",
+    "sensor_config",
+    "stack_frames",
+]

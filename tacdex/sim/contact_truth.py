@@ -1,0 +1,88 @@
+"""Ground truth of a simulated contact: slip state and the contact line in S.
+
+Slip state from the brush model's stick/slip masks (fractions of the contact area):
+``NONE`` with no contact; ``STICK`` while under 10 % of the contact slips (rim creep that no
+camera resolves); ``PARTIAL`` (incipient slip) while a stick region of at least 5 % remains;
+``GROSS`` once the stick region is under 5 %, where the shear force has reached mu x the
+normal force (to within the rim's share of the load).
+
+Contact line from the object's geometry, not from the image: a box's lowest edge or a
+cylinder's lowest generator, projected on the gel plane; NaN unless the contact region is
+elongated (principal axes ratio >= 3) along it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from tacdex.sim.frame import SlipState
+from tacdex.sim.shapes import Box, Cylinder, Shape
+
+PARTIAL_SLIP_FRACTION = 0.10
+GROSS_STICK_FRACTION = 0.05
+LINE_ASPECT = 3.0
+
+
+def slip_state(n_contact: int, n_slip: int) -> SlipState:
+    """Slip state from the number of contact pixels and of slipping ones."""
+    if n_contact == 0:
+        return SlipState.NONE
+    slip = n_slip / n_contact
+    if 1.0 - slip < GROSS_STICK_FRACTION:
+        return SlipState.GROSS
+    if slip >= PARTIAL_SLIP_FRACTION:
+        return SlipState.PARTIAL
+    return SlipState.STICK
+
+
+def wrap_line_angle(angle: float) -> float:
+    """Wrap a line direction (rad) to [-pi/2, pi/2)."""
+    return (angle + math.pi / 2) % math.pi - math.pi / 2
+
+
+def _line_through(shape: Shape, X_SO: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """A point (x, y) and a direction (x, y) of the geometric contact line, if any."""
+    R, c = X_SO[:3, :3], X_SO[:3, 3]
+    if isinstance(shape, Box):
+        V = shape.vertices() @ R.T + c
+        a, b = min(shape.edges(), key=lambda e: max(V[e[0], 2], V[e[1], 2]))
+        d = V[b, :2] - V[a, :2]
+        return (V[a, :2], d) if np.linalg.norm(d) > 1e-9 else None
+    if isinstance(shape, Cylinder):
+        axis = R[:, 0]
+        w = -(np.array([0.0, 0.0, 1.0]) - axis[2] * axis)
+        nw = np.linalg.norm(w)
+        if nw < 1e-9 or np.linalg.norm(axis[:2]) < 1e-9:
+            return None
+        p = c + shape.radius_m * w / nw
+        return p[:2], axis[:2]
+    return None
+
+
+def contact_line(
+    shape: Shape, X_SO: np.ndarray, contact_xy_m: np.ndarray, m_per_px: float
+) -> np.ndarray:
+    """True contact line (angle_rad, offset_m, length_m) in S, NaN where not line-like.
+
+    ``contact_xy_m`` holds the (x, y) sensor coordinates (m) of the contact pixels.
+    """
+    nan = np.full(3, np.nan)
+    if len(contact_xy_m) < 3:
+        return nan
+    line = _line_through(shape, X_SO)
+    if line is None:
+        return nan
+    d = contact_xy_m - contact_xy_m.mean(axis=0)
+    sxx, syy, sxy = float(d[:, 0] @ d[:, 0]), float(d[:, 1] @ d[:, 1]), float(d[:, 0] @ d[:, 1])
+    ev = np.linalg.eigvalsh(np.array([[sxx, sxy], [sxy, syy]]) / len(d))
+    aspect = math.inf if ev[0] <= 0 else math.sqrt(ev[1] / ev[0])
+    if ev[1] <= 0 or aspect < LINE_ASPECT:
+        return nan
+    p0, d = line
+    theta = wrap_line_angle(math.atan2(d[1], d[0]))
+    n = np.array([-math.sin(theta), math.cos(theta)])
+    t = np.array([math.cos(theta), math.sin(theta)])
+    s = contact_xy_m @ t
+    return np.array([theta, float(n @ p0), float(s.max() - s.min() + m_per_px)])

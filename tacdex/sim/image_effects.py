@@ -1,0 +1,64 @@
+"""Seeded camera effects: vignetting, uneven illumination, light jitter and sensor noise.
+
+Drawn once per sensor from its seed (illumination and light intensities), and per frame
+from a bank of pre-drawn noise images (a random bank entry at a random offset each frame),
+so noisy frames cost two saturating adds instead of fresh Gaussian draws.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from tacdex.sim.config import ImageOptions
+
+_BANK = 4
+_PAD = 32
+
+
+class ImageEffects:
+    """Illumination map, light intensity factors and the noise bank of one sensor.
+
+    Args:
+        shape: image (H, W) in pixels.
+        n_lights: number of LEDs (for the light jitter factors).
+        options: the randomisation strengths.
+        rng: the sensor's random generator (consumed here at construction and per frame).
+    """
+
+    def __init__(
+        self, shape: tuple[int, int], n_lights: int, options: ImageOptions, rng: np.random.Generator
+    ) -> None:
+        H, W = shape
+        self.shape = shape
+        self.rng = rng
+        self.light_scale = 1.0 + options.light_jitter * rng.uniform(-1.0, 1.0, n_lights)
+        yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+        xn = (xx - (W - 1) / 2) / ((W - 1) / 2)
+        yn = (yy - (H - 1) / 2) / ((H - 1) / 2)
+        illum = 1.0 - options.vignetting * 0.5 * (xn**2 + yn**2)
+        ang = rng.uniform(0, 2 * np.pi)
+        illum = illum * (1.0 + options.light_gradient * (np.cos(ang) * xn + np.sin(ang) * yn))
+        self.illumination = illum.astype(np.float32)
+        self.noise_std = options.noise_std
+        if self.noise_std > 0:
+            noise = rng.normal(0.0, self.noise_std, (_BANK, H + _PAD, W + _PAD, 3))
+            noise = np.clip(np.round(noise), -255, 255)
+            self._pos = np.maximum(noise, 0).astype(np.uint8)
+            self._neg = np.maximum(-noise, 0).astype(np.uint8)
+
+    def add_noise(self, img: np.ndarray, reference: bool = False) -> np.ndarray:
+        """Add sensor noise to a uint8 image (a new array; ``img`` is not modified).
+
+        ``reference=True`` uses a fixed bank draw for the no-contact reference frame.
+        """
+        if self.noise_std <= 0:
+            return img
+        H, W = self.shape
+        if reference:
+            k, dv, du = 0, 0, 0
+        else:
+            k = int(self.rng.integers(_BANK))
+            dv, du = (int(v) for v in self.rng.integers(0, _PAD, 2))
+        out = cv2.add(img, self._pos[k, dv : dv + H, du : du + W])
+        return cv2.subtract(out, self._neg[k, dv : dv + H, du : du + W], dst=out)

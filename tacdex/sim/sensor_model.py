@@ -1,0 +1,229 @@
+"""The GelSlim sensor model: a pure function of (sensor config, object geometry and pose in
+the sensor frame, contact memory), engine-agnostic.
+
+:class:`GelSlimModel` renders one :class:`~tacdex.sim.frame.TactileFrame` per call from an
+object shape and its pose X_SO. Physics engines only supply poses (see
+:mod:`tacdex.sim.pybullet_sensor`). All the work happens on the region of the image the
+contact can influence (contact box + the gel kernel's reach), so a frame costs far less than
+a camera render.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from tacdex.errors import ConfigError, SimulationError
+from tacdex.sim import gel
+from tacdex.sim.config import ImageOptions, SensorConfig, gelslim3
+from tacdex.sim.contact_truth import contact_line, slip_state
+from tacdex.sim.frame import TactileFrame
+from tacdex.sim.image_effects import ImageEffects
+from tacdex.sim.markers import marker_grid_px, marker_layer, sample_field, warp_layer
+from tacdex.sim.shading import Shader
+from tacdex.sim.shapes import Shape
+from tacdex.sim.shear import ShearMemory
+from tacdex.sim.transforms import invert
+
+Roi = tuple[slice, slice]
+_DILATE = np.ones((5, 5), np.uint8)
+
+
+def _union(a: Roi | None, b: Roi | None) -> Roi | None:
+    if a is None:
+        return b
+    if b is None:
+        return a
+    return (
+        slice(min(a[0].start, b[0].start), max(a[0].stop, b[0].stop)),
+        slice(min(a[1].start, b[1].start), max(a[1].stop, b[1].stop)),
+    )
+
+
+class GelSlimModel:
+    """Simulated GelSlim: depth, shaded RGB with markers, marker positions, ground truth.
+
+    Args:
+        config: the sensor (default GelSlim 3.0).
+        options: seeded image randomisation (default: clean images).
+        seed: seed of every random choice (lighting variation, noise); same seed, same bytes.
+
+    The model is stateful only through its shear memory: call :meth:`render` once per
+    camera frame, in time order, and :meth:`reset` between independent episodes.
+    """
+
+    def __init__(
+        self, config: SensorConfig | None = None, options: ImageOptions | None = None, seed: int = 0
+    ) -> None:
+        self.config = config or gelslim3()
+        self.options = options or ImageOptions()
+        cfg = self.config
+        H, W = cfg.shape
+        self.m_per_px = cfg.m_per_px
+        self.x_m = ((np.arange(W) - (W - 1) / 2) * self.m_per_px).astype(np.float32)
+        self.y_m = ((np.arange(H) - (H - 1) / 2) * self.m_per_px).astype(np.float32)
+        self.sigma_px = cfg.kernel_sigma_mm / cfg.mm_per_px
+        self._reach = gel.kernel_radius_px(self.sigma_px) + 2
+        rng = np.random.default_rng(seed)
+        self.effects = ImageEffects(cfg.shape, len(cfg.lights), self.options, rng)
+        self.shader = Shader(cfg, self.effects.light_scale)
+        self._dark_illumination = self.effects.illumination * np.float32(cfg.marker_darkness)
+        self.markers_ref_px = marker_grid_px(cfg)
+        self._layer = marker_layer(
+            cfg.shape, self.markers_ref_px, cfg.marker_radius_mm / cfg.mm_per_px
+        )
+        flat = np.ascontiguousarray(
+            np.broadcast_to(self.shader.background.astype(np.float32), (H, W, 3))
+        )
+        self._clean_ref = self._compose(flat, self._layer, (slice(0, H), slice(0, W)))
+        self.rgb_ref = self.effects.add_noise(self._clean_ref, reference=True)
+        self.shear = ShearMemory(
+            cfg.shape, self.x_m, self.y_m, cfg.shear_stiffness_n_per_m3, self.m_per_px**2
+        )
+        self._field_x = np.zeros((H, W), np.float32)
+        self._field_y = np.zeros((H, W), np.float32)
+        self._prev_X: np.ndarray | None = None
+        self._prev_roi: Roi | None = None
+
+    def reset(self) -> None:
+        """Release the object: clear the shear memory (the gel returns to rest)."""
+        self.shear.reset()
+        self._field_x[:] = 0.0
+        self._field_y[:] = 0.0
+        self._prev_X = None
+        self._prev_roi = None
+
+    def _compose(self, shade: np.ndarray, layer: np.ndarray, roi: Roi) -> np.ndarray:
+        gain = self.effects.illumination[roi] - self._dark_illumination[roi] * layer
+        return cv2.multiply(shade, cv2.merge([gain, gain, gain]), dtype=cv2.CV_8U)
+
+    def _contact_region(self, shape: Shape, X_SO: np.ndarray) -> tuple[Roi, np.ndarray] | None:
+        """Bounding ROI of the pixels the object may penetrate, and a mask of them in it."""
+        pts = shape.footprint_below(X_SO, 0.0)
+        if pts is None:
+            return None
+        H, W = self.config.shape
+        uv = pts / self.m_per_px + np.array([(W - 1) / 2, (H - 1) / 2])
+        u0, v0 = np.floor(uv.min(0)).astype(int) - 2
+        u1, v1 = np.ceil(uv.max(0)).astype(int) + 3
+        u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, W), min(v1, H)
+        if u1 <= u0 or v1 <= v0:
+            return None
+        hull = cv2.convexHull(np.round((uv - [u0, v0]) * 16).astype(np.int32))
+        mask = np.zeros((v1 - v0, u1 - u0), np.uint8)
+        cv2.fillConvexPoly(mask, hull, 1, cv2.LINE_8, 4)
+        mask = cv2.dilate(mask, _DILATE)
+        return (slice(v0, v1), slice(u0, u1)), mask
+
+    def _padded(self, roi: Roi) -> Roi:
+        H, W = self.config.shape
+        r = self._reach
+        return (
+            slice(max(roi[0].start - r, 0), min(roi[0].stop + r, H)),
+            slice(max(roi[1].start - r, 0), min(roi[1].stop + r, W)),
+        )
+
+    def render(
+        self, shape: Shape, X_SO: np.ndarray, friction: float = 0.5, t_s: float = 0.0
+    ) -> TactileFrame:
+        """Render the frame for ``shape`` at pose ``X_SO`` (4 x 4, m) touching the gel.
+
+        ``friction`` is the object-gel Coulomb coefficient; ``t_s`` the frame's time stamp (s).
+        Raises :class:`~tacdex.errors.SimulationError` if the object reaches the gel's backing.
+        """
+        X_SO = np.asarray(X_SO, dtype=np.float64)
+        if X_SO.shape != (4, 4) or not np.all(np.isfinite(X_SO)):
+            raise ConfigError("X_SO", X_SO, "a finite 4 x 4 pose")
+        if not (math.isfinite(friction) and friction > 0):
+            raise ConfigError("friction", friction, "a finite coefficient > 0")
+        cfg = self.config
+        H, W = cfg.shape
+        region = self._contact_region(shape, X_SO)
+        croi = region[0] if region is not None else None
+        work = _union(self._padded(croi) if croi is not None else None, self._prev_roi)
+        delta = np.eye(4) if self._prev_X is None else X_SO @ invert(self._prev_X)
+        self._prev_X = X_SO
+        self._prev_roi = self._padded(croi) if croi is not None else None
+        depth_mm = np.zeros((H, W), np.float32)
+        contact_mask = np.zeros((H, W), bool)
+        stick_mask = np.zeros((H, W), bool)
+        markers_px = self.markers_ref_px.copy()
+        rgb = self._clean_ref.copy()
+        normal_force = 0.0
+        shear_force = np.zeros(2)
+        n_contact = n_slip = 0
+        line = np.full(3, np.nan)
+        if work is not None:
+            rs, cs = work
+            h, w = rs.stop - rs.start, cs.stop - cs.start
+            pen = np.zeros((h, w), np.float32)
+            if region is not None:
+                (crs, ccs), cmask = region
+                cr, cc = np.divmod(np.flatnonzero(cmask), cmask.shape[1])
+                z = shape.lowest_surface_z(X_SO, self.x_m[cc + ccs.start], self.y_m[cr + crs.start])
+                hit = np.isfinite(z) & (z < 0)
+                pen[cr[hit] + (crs.start - rs.start), cc[hit] + (ccs.start - cs.start)] = -z[hit]
+            peak = float(pen.max())
+            if peak * 1e3 >= cfg.gel_thickness_mm:
+                raise SimulationError(
+                    f"object penetrates {peak * 1e3:.3f} mm, through the "
+                    f"{cfg.gel_thickness_mm} mm gel"
+                )
+            depth, contact = gel.indentation(pen, self.sigma_px)
+            local = np.flatnonzero(contact)
+            lr, lc = np.divmod(local, w)
+            idx = (lr + rs.start) * W + (lc + cs.start)
+            p = pen.ravel()[local] * np.float32(cfg.normal_stiffness_n_per_m3)
+            carried = np.stack(
+                [self._field_x[rs, cs].ravel()[local], self._field_y[rs, cs].ravel()[local]], 1
+            )
+            sh = self.shear.update(idx, p, friction, delta, carried)
+            ux = np.zeros((h, w), np.float32)
+            uy = np.zeros((h, w), np.float32)
+            ux.ravel()[local] = sh.u_m[:, 0]
+            uy.ravel()[local] = sh.u_m[:, 1]
+            fx, fy = gel.spread(ux, uy, contact, self.sigma_px)
+            self._field_x[rs, cs] = fx
+            self._field_y[rs, cs] = fy
+            to_px = np.float32(1.0 / self.m_per_px)
+            dx_px, dy_px = fx * to_px, fy * to_px
+            inside = (
+                (markers_px[:, 0] >= cs.start)
+                & (markers_px[:, 0] <= cs.stop - 1)
+                & (markers_px[:, 1] >= rs.start)
+                & (markers_px[:, 1] <= rs.stop - 1)
+            )
+            offset = np.array([cs.start, rs.start], np.float32)
+            local_px = self.markers_ref_px[inside] - offset
+            markers_px[inside, 0] += sample_field(dx_px, local_px)
+            markers_px[inside, 1] += sample_field(dy_px, local_px)
+            layer = warp_layer(self._layer, dx_px, dy_px, work)
+            rgb[rs, cs] = self._compose(self.shader.shade(depth), layer, work)
+            depth_mm[rs, cs] = depth * np.float32(1e3)
+            contact_mask[rs, cs] = contact
+            stick_mask.reshape(-1)[idx[~sh.slip]] = True
+            normal_force = float(p.sum(dtype=np.float64)) * self.m_per_px**2
+            shear_force = sh.force_n
+            n_contact = len(idx)
+            n_slip = int(np.count_nonzero(sh.slip))
+            if n_contact:
+                xy = np.stack([self.x_m[lc + cs.start], self.y_m[lr + rs.start]], 1)
+                line = contact_line(shape, X_SO, xy.astype(np.float64), self.m_per_px)
+        return TactileFrame(
+            rgb=self.effects.add_noise(rgb),
+            rgb_ref=self.rgb_ref,
+            mm_per_px=cfg.mm_per_px,
+            markers_px=markers_px,
+            markers_ref_px=self.markers_ref_px,
+            t_s=float(t_s),
+            depth_mm=depth_mm,
+            contact_mask=contact_mask,
+            stick_mask=stick_mask,
+            slip_state=int(slip_state(n_contact, n_slip)),
+            contact_line=line,
+            normal_force_n=normal_force,
+            tangential_force_n=shear_force,
+            object_pose_in_sensor=X_SO.copy(),
+        )

@@ -1,0 +1,63 @@
+"""Shading of the deformed gel under the sensor's coloured LEDs.
+
+The camera looks at the gel's reflective back side; each LED lights surface patches facing
+it (Lambertian). The flat gel shows the background colour; a slope changes each channel by
+``sum_k color_k * (max(0, n . l_k) - n0 . l_k)``, with n the surface normal from the
+indentation's gradient and n0 = +z. So shading follows the deformed surface, not a texture.
+
+As on a real GelSight-family sensor, colour is a function of the surface gradient alone, so
+the renderer tabulates it once in a gradient-to-colour lookup table (the same kind of table
+that photometric calibration of a real sensor produces) and shades a frame with one
+bilinear lookup per pixel.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from tacdex.sim.config import SensorConfig
+
+#: Surface slopes |dh/dx|, |dh/dy| covered by the lookup table (steeper slopes saturate).
+MAX_SLOPE = 4.0
+_LUT_SIZE = 321
+
+
+class Shader:
+    """Lambertian coloured-light shading of an indentation map.
+
+    Args:
+        config: the sensor (lights, background, gain, scale).
+        light_scale: per-light intensity factors (seeded lighting variation), len(lights).
+    """
+
+    def __init__(self, config: SensorConfig, light_scale: np.ndarray | None = None) -> None:
+        L = np.array([lt.direction for lt in config.lights], dtype=np.float64)
+        self.L = L / np.linalg.norm(L, axis=1, keepdims=True)
+        C = np.array([lt.color for lt in config.lights], dtype=np.float64)
+        if light_scale is not None:
+            C = C * np.asarray(light_scale, dtype=np.float64)[:, None]
+        self.C = C * config.shading_gain
+        self.background = np.array(config.background_rgb, dtype=np.float64)
+        self.m_per_px = config.m_per_px
+        g = np.linspace(-MAX_SLOPE, MAX_SLOPE, _LUT_SIZE)
+        gy, gx = np.meshgrid(g, g, indexing="ij")
+        self.lut = self.color_of_gradient(gx, gy).astype(np.float32)
+        self._lut_scale = (_LUT_SIZE - 1) / (2 * MAX_SLOPE)
+
+    def color_of_gradient(self, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+        """Exact shading (... x 3, 0-255 units) of surface slopes gx = dh/dx, gy = dh/dy."""
+        inv_n = 1.0 / np.sqrt(1.0 + gx * gx + gy * gy)
+        n = np.stack([-gx * inv_n, -gy * inv_n, inv_n], axis=-1)
+        lam = np.maximum(n @ self.L.T, 0.0) - np.maximum(self.L[:, 2], 0.0)
+        return self.background + lam @ self.C
+
+    def shade(self, depth_m: np.ndarray) -> np.ndarray:
+        """RGB shading (h x w x 3 float32, 0-255 units) of an indentation map (m)."""
+        # Slopes of the gel surface height h = -depth, straight into table coordinates.
+        scale = -self._lut_scale / (8.0 * self.m_per_px)
+        delta = (_LUT_SIZE - 1) / 2.0
+        b = cv2.BORDER_REPLICATE
+        u = cv2.Sobel(depth_m, cv2.CV_32F, 1, 0, ksize=3, scale=scale, delta=delta, borderType=b)
+        v = cv2.Sobel(depth_m, cv2.CV_32F, 0, 1, ksize=3, scale=scale, delta=delta, borderType=b)
+        return cv2.remap(self.lut, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

@@ -1,0 +1,255 @@
+"""Rigid object shapes that touch the gel, with vectorised vertical ray casts.
+
+Every shape is convex and centred on its body origin. ``lowest_surface_z`` casts vertical
+rays (along +z of the sensor frame S) through gel points (x, y) and returns the z of the
+object's lower surface there: the indentation of the undeformed gel plane z = 0 is
+``max(0, -z)``. All lengths are in metres; poses are 4 x 4 homogeneous transforms X_SO
+(object O in sensor S).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from tacdex.errors import ConfigError
+
+_EPS = 1e-12
+
+
+def _check_size(name: str, value: float) -> None:
+    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+        raise ConfigError(name, value, "a finite size > 0 (m)")
+
+
+def _slab(p: np.ndarray, d: float, half: float) -> tuple[np.ndarray, np.ndarray]:
+    """Entry/exit ray parameters of a slab |p + t d| <= half (arrays, inf where unbounded)."""
+    if abs(d) < _EPS:
+        inside = np.abs(p) <= half
+        lo = np.where(inside, -np.inf, np.inf).astype(p.dtype)
+        hi = np.where(inside, np.inf, -np.inf).astype(p.dtype)
+        return lo, hi
+    inv = 1.0 / d
+    t1 = (-half - p) * inv
+    t2 = (half - p) * inv
+    return np.minimum(t1, t2), np.maximum(t1, t2)
+
+
+def _quadric(
+    p1: np.ndarray, p2: np.ndarray, d1: float, d2: float, r2: float, extra: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Entry/exit parameters of (p1 + t d1)^2 + (p2 + t d2)^2 (+ extra terms) <= r2."""
+    a = d1 * d1 + d2 * d2
+    b = p1 * d1 + p2 * d2
+    c = p1 * p1 + p2 * p2 - r2
+    if extra is not None:
+        c = c + extra
+    if a < _EPS:
+        inside = c <= 0
+        return (
+            np.where(inside, -np.inf, np.inf).astype(p1.dtype),
+            np.where(inside, np.inf, -np.inf).astype(p1.dtype),
+        )
+    disc = b * b - a * c
+    sq = np.sqrt(np.maximum(disc, 0.0))
+    miss = disc < 0
+    lo = np.where(miss, np.inf, (-b - sq) / a)
+    hi = np.where(miss, -np.inf, (-b + sq) / a)
+    return lo, hi
+
+
+def _local_rays(
+    X_SO: np.ndarray, x: np.ndarray, y: np.ndarray
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """Ray origins (x, y, 0) in the object frame (3 arrays over the grid) and the direction.
+
+    ``x`` is a row vector (1, W) and ``y`` a column vector (H, 1) of sensor coordinates (m).
+    """
+    R = X_SO[:3, :3]
+    c = X_SO[:3, 3]
+    dx = x - c[0]
+    dy = y - c[1]
+    origins = [(R[0, i] * dx + R[1, i] * dy - R[2, i] * c[2]).astype(np.float32) for i in range(3)]
+    return origins, R[2, :].copy()
+
+
+_CORNERS = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
+_EDGES = [
+    (a, b)
+    for a in range(8)
+    for b in range(a + 1, 8)
+    if np.count_nonzero(_CORNERS[a] != _CORNERS[b]) == 1
+]
+
+
+@dataclass(frozen=True)
+class Box:
+    """A box with full extents ``size_m`` = (x, y, z) in metres, centred on its origin."""
+
+    size_m: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        if len(self.size_m) != 3:
+            raise ConfigError("Box.size_m", self.size_m, "three sizes (x, y, z) in m")
+        for s in self.size_m:
+            _check_size("Box.size_m", s)
+
+    kind = "box"
+
+    @property
+    def half(self) -> np.ndarray:
+        return 0.5 * np.asarray(self.size_m, dtype=np.float64)
+
+    def lowest_offset(self, R_SO: np.ndarray) -> float:
+        """Distance (m) from the centre down to the lowest surface point, for rotation R_SO."""
+        return float(np.sum(self.half * np.abs(R_SO[2, :])))
+
+    def vertices(self) -> np.ndarray:
+        """The 8 corners in the object frame (8 x 3, m)."""
+        return _CORNERS * self.half
+
+    def edges(self) -> list[tuple[int, int]]:
+        """Index pairs of the 12 edges into :meth:`vertices`."""
+        return _EDGES
+
+    def lowest_surface_z(self, X_SO: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """z (m) of the lower surface above each (x, y); +inf where the ray misses."""
+        p, d = _local_rays(X_SO, x, y)
+        lo = np.full(np.broadcast_shapes(x.shape, y.shape), -np.inf, dtype=np.float32)
+        hi = np.full_like(lo, np.inf)
+        for i in range(3):
+            a, b = _slab(p[i], float(d[i]), float(self.half[i]))
+            lo = np.maximum(lo, a)
+            hi = np.minimum(hi, b)
+        return np.where(lo <= hi, lo, np.inf)
+
+    def footprint_below(self, X_SO: np.ndarray, z_max: float) -> np.ndarray | None:
+        """Points (N x 2, m) whose convex hull in the x-y plane holds the part below z_max.
+
+        None when no part of the box lies below ``z_max``.
+        """
+        V = self.vertices() @ X_SO[:3, :3].T + X_SO[:3, 3]
+        pts = [V[V[:, 2] <= z_max]]
+        for a, b in self.edges():
+            za, zb = V[a, 2] - z_max, V[b, 2] - z_max
+            if za * zb < 0:
+                t = za / (za - zb)
+                pts.append((V[a] + t * (V[b] - V[a]))[None])
+        P = np.concatenate(pts)
+        if len(P) < 3:
+            return None
+        return P[:, :2]
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """A cylinder of ``radius_m`` and ``length_m`` with its axis along the object's x axis."""
+
+    radius_m: float
+    length_m: float
+
+    kind = "cylinder"
+
+    def __post_init__(self) -> None:
+        _check_size("Cylinder.radius_m", self.radius_m)
+        _check_size("Cylinder.length_m", self.length_m)
+
+    def lowest_offset(self, R_SO: np.ndarray) -> float:
+        az = abs(float(R_SO[2, 0]))
+        return 0.5 * self.length_m * az + self.radius_m * math.sqrt(max(0.0, 1.0 - az * az))
+
+    def lowest_surface_z(self, X_SO: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        p, d = _local_rays(X_SO, x, y)
+        lo, hi = _slab(p[0], float(d[0]), 0.5 * self.length_m)
+        qlo, qhi = _quadric(p[1], p[2], float(d[1]), float(d[2]), self.radius_m**2)
+        lo = np.maximum(lo, qlo)
+        hi = np.minimum(hi, qhi)
+        return np.where(lo <= hi, lo, np.inf)
+
+    def footprint_below(self, X_SO: np.ndarray, z_max: float) -> np.ndarray | None:
+        n_ang, n_len = 96, 33
+        ang = np.linspace(0, 2 * np.pi, n_ang, endpoint=False)
+        xs = np.linspace(-0.5, 0.5, n_len) * self.length_m
+        ring = np.stack([np.cos(ang), np.sin(ang)], 1) * self.radius_m
+        side = np.concatenate(
+            [np.column_stack([np.full(n_ang, xv), ring]) for xv in xs]
+            + [
+                np.column_stack([np.full(n_ang, s * 0.5 * self.length_m), ring * f])
+                for s in (-1, 1)
+                for f in (0.25, 0.5, 0.75)
+            ]
+        )
+        P = side @ X_SO[:3, :3].T + X_SO[:3, 3]
+        below = P[P[:, 2] <= z_max]
+        if len(below) == 0:
+            return None
+        pad = max(2 * np.pi * self.radius_m / n_ang, self.length_m / (n_len - 1))
+        xy = below[:, :2]
+        ring8 = pad * np.array(
+            [[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 8, False)]
+        )
+        return (xy[:, None, :] + ring8[None] * np.sqrt(2)).reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """A sphere of ``radius_m``."""
+
+    radius_m: float
+
+    kind = "sphere"
+
+    def __post_init__(self) -> None:
+        _check_size("Sphere.radius_m", self.radius_m)
+
+    def lowest_offset(self, R_SO: np.ndarray) -> float:
+        return float(self.radius_m)
+
+    def lowest_surface_z(self, X_SO: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        c = X_SO[:3, 3]
+        dx = (x - c[0]).astype(np.float32)
+        dy = (y - c[1]).astype(np.float32)
+        r2 = dx * dx + dy * dy
+        h2 = self.radius_m**2 - r2
+        return np.where(h2 >= 0, c[2] - np.sqrt(np.maximum(h2, 0)), np.inf).astype(np.float32)
+
+    def footprint_below(self, X_SO: np.ndarray, z_max: float) -> np.ndarray | None:
+        c = X_SO[:3, 3]
+        h = z_max - (c[2] - self.radius_m)
+        if h <= 0:
+            return None
+        rho = math.sqrt(max(0.0, self.radius_m**2 - (self.radius_m - min(h, self.radius_m)) ** 2))
+        if h >= self.radius_m:
+            rho = self.radius_m
+        n = 32
+        ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        r = rho / np.cos(np.pi / n)  # circumscribed polygon
+        return c[:2] + r * np.stack([np.cos(ang), np.sin(ang)], 1)
+
+
+Shape = Box | Cylinder | Sphere
+
+
+def make_shape(kind: str, size_mm: tuple[float, ...]) -> Shape:
+    """Build a shape from the CLI's ``--object`` and ``--size-mm`` (mm).
+
+    box: (x, y, z); cylinder: (diameter, length); sphere: (diameter).
+    """
+    expected = {"box": 3, "cylinder": 2, "sphere": 1}
+    if kind not in expected:
+        raise ConfigError("object", kind, f"one of {sorted(expected)}")
+    if len(size_mm) != expected[kind]:
+        raise ConfigError(
+            "size_mm", size_mm, f"{expected[kind]} comma-separated sizes for a {kind}"
+        )
+    for s in size_mm:
+        if not (math.isfinite(s) and s > 0):
+            raise ConfigError("size_mm", size_mm, "sizes > 0 (mm)")
+    m = [s * 1e-3 for s in size_mm]
+    if kind == "box":
+        return Box((m[0], m[1], m[2]))
+    if kind == "cylinder":
+        return Cylinder(radius_m=m[0] / 2, length_m=m[1])
+    return Sphere(radius_m=m[0] / 2)

@@ -1,0 +1,48 @@
+"""Small rigid-transform helpers. Poses are 4 x 4 homogeneous matrices named by frames
+(``X_AB`` = pose of frame B in frame A); quaternions follow pybullet's (x, y, z, w)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def pose(
+    R: np.ndarray | None = None, t: np.ndarray | tuple[float, ...] = (0.0, 0.0, 0.0)
+) -> np.ndarray:
+    """Homogeneous 4 x 4 pose from a 3 x 3 rotation (identity if None) and a translation (m)."""
+    X = np.eye(4)
+    if R is not None:
+        X[:3, :3] = R
+    X[:3, 3] = np.asarray(t, dtype=float)
+    return X
+
+
+def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rotation Rz(yaw) Ry(pitch) Rx(roll) (rad), as pybullet's getQuaternionFromEuler reads."""
+    return Rotation.from_euler("xyz", [roll, pitch, yaw]).as_matrix()
+
+
+def rot_z(angle: float) -> np.ndarray:
+    """Rotation about z by ``angle`` (rad)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def invert(X: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4 x 4 transform."""
+    Xi = np.eye(4)
+    R = X[:3, :3]
+    Xi[:3, :3] = R.T
+    Xi[:3, 3] = -R.T @ X[:3, 3]
+    return Xi
+
+
+def from_pos_quat(pos: tuple[float, ...], quat_xyzw: tuple[float, ...]) -> np.ndarray:
+    """Pose from a position (m) and a pybullet quaternion (x, y, z, w)."""
+    return pose(Rotation.from_quat(quat_xyzw).as_matrix(), pos)
+
+
+def to_pos_quat(X: np.ndarray) -> tuple[list[float], list[float]]:
+    """Position (m) and pybullet quaternion (x, y, z, w) of a pose."""
+    return list(X[:3, 3]), list(Rotation.from_matrix(X[:3, :3]).as_quat())

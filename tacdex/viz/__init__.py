@@ -1,0 +1,1 @@
+"""Visualisation: rerun recordings and matplotlib reports."""
