@@ -91,6 +91,9 @@ class PybulletGelSlim:
         model: the sensor model that renders frames.
         X_BS: pose of the sensor frame S in the body/link frame B (identity for
             :func:`create_palm` palms).
+        force_source: ``"model"``: the gel's stiffness sets the contact pressure (kinematic
+            scenes); ``"pybullet"``: pybullet's contact normal force sets its total, so the
+            sensor reads the force that the dynamics resolved (dynamic scenes).
 
     Implements the :class:`~tacdex.sim.frame.TactileSensor` interface: :meth:`read`.
     """
@@ -102,7 +105,11 @@ class PybulletGelSlim:
         model: GelSlimModel,
         link: int = -1,
         X_BS: np.ndarray | None = None,
+        force_source: str = "model",
     ) -> None:
+        if force_source not in ("model", "pybullet"):
+            raise ConfigError("force_source", force_source, "'model' or 'pybullet'")
+        self.force_source = force_source
         self.client = client
         self.body = body
         self.link = link
@@ -142,4 +149,5 @@ class PybulletGelSlim:
         _, shape, friction = self._object
         t = self._reads / self.model.config.fps if t_s is None else t_s
         self._reads += 1
-        return self.model.render(shape, self.X_SO(), friction=friction, t_s=t)
+        force = self.contact_normal_force() if self.force_source == "pybullet" else None
+        return self.model.render(shape, self.X_SO(), friction=friction, t_s=t, normal_force_n=force)

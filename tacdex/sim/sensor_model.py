@@ -69,14 +69,17 @@ class GelSlimModel:
         rng = np.random.default_rng(seed)
         self.effects = ImageEffects(cfg.shape, len(cfg.lights), self.options, rng)
         self.shader = Shader(cfg, self.effects.light_scale)
-        self._dark_illumination = self.effects.illumination * np.float32(cfg.marker_darkness)
+        # Image formation in 8 bits: colour (LUT) x gain / 128, gain = illumination x the
+        # markers' transmission; the gain's 1/128 steps sit far below the sensor noise.
+        self._illum128 = np.clip(self.effects.illumination * 128.0 + 0.5, 0, 255).astype(np.uint8)
         self.markers_ref_px = marker_grid_px(cfg)
-        self._layer = marker_layer(
+        coverage = marker_layer(
             cfg.shape, self.markers_ref_px, cfg.marker_radius_mm / cfg.mm_per_px
         )
-        flat = np.ascontiguousarray(
-            np.broadcast_to(self.shader.background.astype(np.float32), (H, W, 3))
+        self._layer = np.clip(255.0 * (1.0 - cfg.marker_darkness * coverage) + 0.5, 0, 255).astype(
+            np.uint8
         )
+        flat = np.ascontiguousarray(np.broadcast_to(self.shader.flat_color, (H, W, 3)))
         self._clean_ref = self._compose(flat, self._layer, (slice(0, H), slice(0, W)))
         self.rgb_ref = self.effects.add_noise(self._clean_ref, reference=True)
         self.shear = ShearMemory(
@@ -95,9 +98,10 @@ class GelSlimModel:
         self._prev_X = None
         self._prev_roi = None
 
-    def _compose(self, shade: np.ndarray, layer: np.ndarray, roi: Roi) -> np.ndarray:
-        gain = self.effects.illumination[roi] - self._dark_illumination[roi] * layer
-        return cv2.multiply(shade, cv2.merge([gain, gain, gain]), dtype=cv2.CV_8U)
+    def _compose(self, shade: np.ndarray, transmission: np.ndarray, roi: Roi) -> np.ndarray:
+        """Camera image (uint8) from the shading and the markers' transmission (uint8)."""
+        gain = cv2.multiply(self._illum128[roi], transmission, scale=1.0 / 255.0)
+        return cv2.multiply(shade, cv2.merge([gain, gain, gain]), scale=1.0 / 128.0)
 
     def _contact_region(self, shape: Shape, X_SO: np.ndarray) -> tuple[Roi, np.ndarray] | None:
         """Bounding ROI of the pixels the object may penetrate, and a mask of them in it."""
@@ -126,11 +130,24 @@ class GelSlimModel:
         )
 
     def render(
-        self, shape: Shape, X_SO: np.ndarray, friction: float = 0.5, t_s: float = 0.0
+        self,
+        shape: Shape,
+        X_SO: np.ndarray,
+        friction: float = 0.5,
+        t_s: float = 0.0,
+        normal_force_n: float | None = None,
     ) -> TactileFrame:
         """Render the frame for ``shape`` at pose ``X_SO`` (4 x 4, m) touching the gel.
 
-        ``friction`` is the object-gel Coulomb coefficient; ``t_s`` the frame's time stamp (s).
+        Args:
+            shape: the object's geometry.
+            X_SO: pose of the object in the sensor frame (4 x 4, m).
+            friction: object-gel Coulomb coefficient.
+            t_s: the frame's time stamp (s).
+            normal_force_n: the contact's total normal force (N) when a physics engine
+                resolves it; the pressure field keeps its shape and is scaled to that total.
+                None: the gel's own stiffness sets it (k_n x penetration).
+
         Raises :class:`~tacdex.errors.SimulationError` if the object reaches the gel's backing.
         """
         X_SO = np.asarray(X_SO, dtype=np.float64)
@@ -176,6 +193,11 @@ class GelSlimModel:
             lr, lc = np.divmod(local, w)
             idx = (lr + rs.start) * W + (lc + cs.start)
             p = pen.ravel()[local] * np.float32(cfg.normal_stiffness_n_per_m3)
+            if normal_force_n is not None and len(p):
+                if not (math.isfinite(normal_force_n) and normal_force_n >= 0):
+                    raise ConfigError("normal_force_n", normal_force_n, "a finite force >= 0 (N)")
+                own = float(p.sum(dtype=np.float64)) * self.m_per_px**2
+                p *= np.float32(normal_force_n / own)
             carried = np.stack(
                 [self._field_x[rs, cs].ravel()[local], self._field_y[rs, cs].ravel()[local]], 1
             )

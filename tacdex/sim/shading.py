@@ -42,8 +42,14 @@ class Shader:
         self.m_per_px = config.m_per_px
         g = np.linspace(-MAX_SLOPE, MAX_SLOPE, _LUT_SIZE)
         gy, gx = np.meshgrid(g, g, indexing="ij")
-        self.lut = self.color_of_gradient(gx, gy).astype(np.float32)
+        self.lut = np.clip(self.color_of_gradient(gx, gy) + 0.5, 0, 255).astype(np.uint8)
         self._lut_scale = (_LUT_SIZE - 1) / (2 * MAX_SLOPE)
+
+    @property
+    def flat_color(self) -> np.ndarray:
+        """Colour (3, uint8) of the undeformed gel: the table's zero-slope entry."""
+        c = (_LUT_SIZE - 1) // 2
+        return self.lut[c, c]
 
     def color_of_gradient(self, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
         """Exact shading (... x 3, 0-255 units) of surface slopes gx = dh/dx, gy = dh/dy."""
@@ -53,7 +59,7 @@ class Shader:
         return self.background + lam @ self.C
 
     def shade(self, depth_m: np.ndarray) -> np.ndarray:
-        """RGB shading (h x w x 3 float32, 0-255 units) of an indentation map (m)."""
+        """RGB shading (h x w x 3 uint8) of an indentation map (m)."""
         # Slopes of the gel surface height h = -depth, straight into table coordinates.
         scale = -self._lut_scale / (8.0 * self.m_per_px)
         delta = (_LUT_SIZE - 1) / 2.0

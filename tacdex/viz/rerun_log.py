@@ -102,3 +102,15 @@ def write_recording(frames: list[TactileFrame], path: str | Path, prefix: str = 
     rec.disconnect()
     os.replace(tmp, path)
     return path
+
+
+def recording_rows(path: str | Path) -> dict[str, int]:
+    """Rows logged per entity path in an .rrd file (for checks and tests)."""
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, int] = {}
+    for line in RrdReader(str(path)).stream().collect().summary().splitlines():
+        parts = line.split()
+        if len(parts) >= 2 and parts[1].startswith("rows="):
+            rows[parts[0]] = rows.get(parts[0], 0) + int(parts[1].removeprefix("rows="))
+    return rows

@@ -1,0 +1,143 @@
+"""The ``tacdex sim render`` and ``tacdex demo`` commands, end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from tacdex.cli import main
+from tacdex.sim import PER_FRAME_KEYS, STATIC_KEYS
+from tacdex.viz.rerun_log import recording_rows
+
+
+def test_sim_render_npz_and_rrd(tmp_path, capsys):
+    out, rrd = tmp_path / "edge.npz", tmp_path / "edge.rrd"
+    code = main(
+        [
+            "sim",
+            "render",
+            "--object",
+            "box",
+            "--size-mm",
+            "30,20,20",
+            "--rpy-deg",
+            "45,0,30",
+            "--offset-mm",
+            "1,-2",
+            "--press-mm",
+            "0.5",
+            "--slide-mm",
+            "1,0",
+            "--twist-deg",
+            "3",
+            "--friction",
+            "0.6",
+            "--frames",
+            "8",
+            "--noise",
+            "--seed",
+            "5",
+            "--out",
+            str(out),
+            "--rrd",
+            str(rrd),
+        ]
+    )
+    assert code == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["npz"] == str(out) and printed["frames"] == 8
+    with np.load(out, allow_pickle=False) as d:
+        assert set(d.files) == set(PER_FRAME_KEYS) | set(STATIC_KEYS)
+        assert d["rgb"].shape == (8, 320, 427, 3) and d["rgb"].dtype == np.uint8
+        assert d["depth_mm"].shape == (8, 320, 427) and d["depth_mm"].dtype == np.float32
+        assert d["rgb_ref"].shape == (320, 427, 3)
+        assert d["markers_px"].shape[1:] == d["markers_ref_px"].shape
+        assert float(d["mm_per_px"]) == pytest.approx(0.106)
+        # The first frame's true line is the commanded edge: 30 deg through the offset.
+        angle, offset_m, _ = d["contact_line"][0]
+        assert math.degrees(angle) == pytest.approx(30.0, abs=1e-6)
+        n = np.array([-math.sin(angle), math.cos(angle)])
+        assert offset_m == pytest.approx(n @ np.array([1e-3, -2e-3]), abs=1e-7)
+    rows = recording_rows(rrd)
+    for entity in (
+        "/sensor/rgb",
+        "/sensor/rgb/markers",
+        "/sensor/depth",
+        "/sensor/masks",
+        "/sensor/rgb/true_line",
+    ):
+        assert rows.get(entity, 0) == 8, entity
+    assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_sim_render_gelsight_mini(tmp_path, capsys):
+    out = tmp_path / "mini.npz"
+    assert (
+        main(
+            [
+                "sim",
+                "render",
+                "--object",
+                "sphere",
+                "--size-mm",
+                "8",
+                "--press-mm",
+                "0.3",
+                "--sensor",
+                "gelsight_mini",
+                "--frames",
+                "2",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    with np.load(out) as d:
+        assert d["rgb"].shape == (2, 240, 320, 3) and d["markers_ref_px"].shape == (63, 2)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--object", "box", "--size-mm", "10,10", "--press-mm", "0.5"], "size_mm"),
+        (["--object", "sphere", "--size-mm", "-5", "--press-mm", "0.5"], "size_mm"),
+        (["--object", "sphere", "--size-mm", "10", "--press-mm", "4"], "gel thickness"),
+        (["--object", "sphere", "--size-mm", "10", "--press-mm", "nan"], "press_m"),
+    ],
+)
+def test_sim_render_bad_input(tmp_path, capsys, argv, message):
+    out = tmp_path / "x.npz"
+    assert main(["sim", "render", *argv, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_sim_render_refuses_unknown_object(tmp_path):
+    with pytest.raises(SystemExit):
+        main(
+            [
+                "sim",
+                "render",
+                "--object",
+                "cone",
+                "--size-mm",
+                "5",
+                "--press-mm",
+                "1",
+                "--out",
+                str(tmp_path / "x.npz"),
+            ]
+        )
+
+
+def test_demo_writes_recording_and_sheet(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--frames", "10"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert (tmp_path / "demo.rrd").stat().st_size > 0
+    assert (tmp_path / "demo_contact_sheet.png").read_bytes()[:4] == b"\x89PNG"
+    assert summary["frames"] == 25
+    assert recording_rows(tmp_path / "demo.rrd")["/sensor/rgb"] == 25
