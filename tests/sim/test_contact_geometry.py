@@ -65,7 +65,7 @@ def test_box_edge_line_is_the_commanded_edge(yaw_deg, offset_mm):
     x = (u - (MODEL.config.width_px - 1) / 2) * MODEL.m_per_px
     y = (v - (MODEL.config.height_px - 1) / 2) * MODEL.m_per_px
     pts = np.stack([x, y], 1)
-    w, vec = np.linalg.eigh(np.cov(pts.T))
+    _, vec = np.linalg.eigh(np.cov(pts.T))
     axis = vec[:, 1]
     assert abs(abs(axis @ np.array([math.cos(yaw), math.sin(yaw)])) - 1) < 1e-4
     assert pts.mean(0) @ normal == pytest.approx(normal @ xy, abs=0.5 * MODEL.m_per_px)
