@@ -85,16 +85,14 @@ class GelSlimModel:
         self.shear = ShearMemory(
             cfg.shape, self.x_m, self.y_m, cfg.shear_stiffness_n_per_m3, self.m_per_px**2
         )
-        self._field_x = np.zeros((H, W), np.float32)
-        self._field_y = np.zeros((H, W), np.float32)
+        self._field: tuple[Roi, np.ndarray, np.ndarray] | None = None
         self._prev_X: np.ndarray | None = None
         self._prev_roi: Roi | None = None
 
     def reset(self) -> None:
         """Release the object: clear the shear memory (the gel returns to rest)."""
         self.shear.reset()
-        self._field_x[:] = 0.0
-        self._field_y[:] = 0.0
+        self._field = None
         self._prev_X = None
         self._prev_roi = None
 
@@ -129,6 +127,55 @@ class GelSlimModel:
             slice(max(roi[1].start - r, 0), min(roi[1].stop + r, W)),
         )
 
+    def _penetration(
+        self, shape: Shape, X_SO: np.ndarray, region: tuple[Roi, np.ndarray] | None, work: Roi
+    ) -> np.ndarray:
+        """Geometric penetration (m) of the object into the undeformed gel, over ``work``."""
+        rs, cs = work
+        pen = np.zeros((rs.stop - rs.start, cs.stop - cs.start), np.float32)
+        if region is None:
+            return pen
+        (crs, ccs), cmask = region
+        cr, cc = np.divmod(np.flatnonzero(cmask), cmask.shape[1])
+        cr += crs.start
+        cc += ccs.start
+        z = shape.lowest_surface_z(X_SO, self.x_m[cc], self.y_m[cr])
+        hit = np.isfinite(z) & (z < 0)
+        pen[cr[hit] - rs.start, cc[hit] - cs.start] = -z[hit]
+        peak_mm = float(pen.max()) * 1e3
+        if peak_mm >= self.config.gel_thickness_mm:
+            raise SimulationError(
+                f"object penetrates {peak_mm:.3f} mm, through the "
+                f"{self.config.gel_thickness_mm} mm gel"
+            )
+        return pen
+
+    def _carried(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Surface displacement (m) the last frame's elastic field gave these pixels."""
+        out = np.zeros((len(rows), 2), np.float32)
+        if self._field is None:
+            return out
+        (rs, cs), fx, fy = self._field
+        ok = (rows >= rs.start) & (rows < rs.stop) & (cols >= cs.start) & (cols < cs.stop)
+        r, c = rows[ok] - rs.start, cols[ok] - cs.start
+        out[ok, 0] = fx[r, c]
+        out[ok, 1] = fy[r, c]
+        return out * np.float32(self.m_per_px)
+
+    def _surface_field(
+        self, u_m: np.ndarray, local: np.ndarray, contact: np.ndarray, work: Roi
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Gel surface displacement (px) over ``work``: the contact's, spread by the gel."""
+        h, w = contact.shape
+        to_px = np.float32(1.0 / self.m_per_px)
+        ux = np.zeros((h, w), np.float32)
+        uy = np.zeros((h, w), np.float32)
+        ux.ravel()[local] = u_m[:, 0] * to_px
+        uy.ravel()[local] = u_m[:, 1] * to_px
+        fx, fy = gel.spread(ux, uy, contact, self.sigma_px)
+        self._field = (work, fx, fy)
+        return fx, fy
+
     def render(
         self,
         shape: Shape,
@@ -158,81 +205,54 @@ class GelSlimModel:
         cfg = self.config
         H, W = cfg.shape
         region = self._contact_region(shape, X_SO)
-        croi = region[0] if region is not None else None
-        work = _union(self._padded(croi) if croi is not None else None, self._prev_roi)
+        croi = self._padded(region[0]) if region is not None else None
+        work = _union(croi, self._prev_roi)
         delta = np.eye(4) if self._prev_X is None else X_SO @ invert(self._prev_X)
-        self._prev_X = X_SO
-        self._prev_roi = self._padded(croi) if croi is not None else None
+        self._prev_X, self._prev_roi = X_SO, croi
         depth_mm = np.zeros((H, W), np.float32)
         contact_mask = np.zeros((H, W), bool)
         stick_mask = np.zeros((H, W), bool)
         markers_px = self.markers_ref_px.copy()
         rgb = self._clean_ref.copy()
-        normal_force = 0.0
-        shear_force = np.zeros(2)
-        n_contact = n_slip = 0
+        normal_force, shear_force, n_contact, n_slip = 0.0, np.zeros(2), 0, 0
         line = np.full(3, np.nan)
         if work is not None:
             rs, cs = work
-            h, w = rs.stop - rs.start, cs.stop - cs.start
-            pen = np.zeros((h, w), np.float32)
-            if region is not None:
-                (crs, ccs), cmask = region
-                cr, cc = np.divmod(np.flatnonzero(cmask), cmask.shape[1])
-                z = shape.lowest_surface_z(X_SO, self.x_m[cc + ccs.start], self.y_m[cr + crs.start])
-                hit = np.isfinite(z) & (z < 0)
-                pen[cr[hit] + (crs.start - rs.start), cc[hit] + (ccs.start - cs.start)] = -z[hit]
-            peak = float(pen.max())
-            if peak * 1e3 >= cfg.gel_thickness_mm:
-                raise SimulationError(
-                    f"object penetrates {peak * 1e3:.3f} mm, through the "
-                    f"{cfg.gel_thickness_mm} mm gel"
-                )
+            pen = self._penetration(shape, X_SO, region, work)
             depth, contact = gel.indentation(pen, self.sigma_px)
             local = np.flatnonzero(contact)
-            lr, lc = np.divmod(local, w)
-            idx = (lr + rs.start) * W + (lc + cs.start)
+            lr, lc = np.divmod(local, cs.stop - cs.start)
+            rows, cols = lr + rs.start, lc + cs.start
             p = pen.ravel()[local] * np.float32(cfg.normal_stiffness_n_per_m3)
             if normal_force_n is not None and len(p):
                 if not (math.isfinite(normal_force_n) and normal_force_n >= 0):
                     raise ConfigError("normal_force_n", normal_force_n, "a finite force >= 0 (N)")
-                own = float(p.sum(dtype=np.float64)) * self.m_per_px**2
-                p *= np.float32(normal_force_n / own)
-            carried = np.stack(
-                [self._field_x[rs, cs].ravel()[local], self._field_y[rs, cs].ravel()[local]], 1
-            )
-            sh = self.shear.update(idx, p, friction, delta, carried)
-            ux = np.zeros((h, w), np.float32)
-            uy = np.zeros((h, w), np.float32)
-            ux.ravel()[local] = sh.u_m[:, 0]
-            uy.ravel()[local] = sh.u_m[:, 1]
-            fx, fy = gel.spread(ux, uy, contact, self.sigma_px)
-            self._field_x[rs, cs] = fx
-            self._field_y[rs, cs] = fy
-            to_px = np.float32(1.0 / self.m_per_px)
-            dx_px, dy_px = fx * to_px, fy * to_px
+                p *= np.float32(
+                    normal_force_n / (float(p.sum(dtype=np.float64)) * self.m_per_px**2)
+                )
+            idx = rows * W + cols
+            sh = self.shear.update(idx, p, friction, delta, self._carried(rows, cols))
+            dx_px, dy_px = self._surface_field(sh.u_m, local, contact, work)
             inside = (
                 (markers_px[:, 0] >= cs.start)
                 & (markers_px[:, 0] <= cs.stop - 1)
                 & (markers_px[:, 1] >= rs.start)
                 & (markers_px[:, 1] <= rs.stop - 1)
             )
-            offset = np.array([cs.start, rs.start], np.float32)
-            local_px = self.markers_ref_px[inside] - offset
+            local_px = self.markers_ref_px[inside] - np.array([cs.start, rs.start], np.float32)
             markers_px[inside, 0] += sample_field(dx_px, local_px)
             markers_px[inside, 1] += sample_field(dy_px, local_px)
             layer = warp_layer(self._layer, dx_px, dy_px, work)
             rgb[rs, cs] = self._compose(self.shader.shade(depth), layer, work)
-            depth_mm[rs, cs] = depth * np.float32(1e3)
+            np.multiply(depth, np.float32(1e3), out=depth_mm[rs, cs])
             contact_mask[rs, cs] = contact
             stick_mask.reshape(-1)[idx[~sh.slip]] = True
             normal_force = float(p.sum(dtype=np.float64)) * self.m_per_px**2
             shear_force = sh.force_n
-            n_contact = len(idx)
-            n_slip = int(np.count_nonzero(sh.slip))
+            n_contact, n_slip = len(idx), int(np.count_nonzero(sh.slip))
             if n_contact:
-                xy = np.stack([self.x_m[lc + cs.start], self.y_m[lr + rs.start]], 1)
-                line = contact_line(shape, X_SO, xy.astype(np.float64), self.m_per_px)
+                xy = np.stack([self.x_m[cols], self.y_m[rows]], 1).astype(np.float64)
+                line = contact_line(shape, X_SO, xy, self.m_per_px)
         return TactileFrame(
             rgb=self.effects.add_noise(rgb),
             rgb_ref=self.rgb_ref,

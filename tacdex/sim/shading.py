@@ -7,8 +7,9 @@ indentation's gradient and n0 = +z. So shading follows the deformed surface, not
 
 As on a real GelSight-family sensor, colour is a function of the surface gradient alone, so
 the renderer tabulates it once in a gradient-to-colour lookup table (the same kind of table
-that photometric calibration of a real sensor produces) and shades a frame with one
-bilinear lookup per pixel.
+that photometric calibration of a real sensor produces), refines the table bilinearly, and
+shades a frame with one nearest-entry lookup per pixel (within one grey level of the exact
+bilinear read).
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from tacdex.sim.config import SensorConfig
 #: Surface slopes |dh/dx|, |dh/dy| covered by the lookup table (steeper slopes saturate).
 MAX_SLOPE = 4.0
 _LUT_SIZE = 321
+#: The table is refined this many times (bilinearly) so frames can read it nearest-neighbour.
+_REFINE = 4
 
 
 class Shader:
@@ -43,7 +46,15 @@ class Shader:
         g = np.linspace(-MAX_SLOPE, MAX_SLOPE, _LUT_SIZE)
         gy, gx = np.meshgrid(g, g, indexing="ij")
         self.lut = np.clip(self.color_of_gradient(gx, gy) + 0.5, 0, 255).astype(np.uint8)
-        self._lut_scale = (_LUT_SIZE - 1) / (2 * MAX_SLOPE)
+        n_fine = (_LUT_SIZE - 1) * _REFINE + 1
+        grid = np.arange(n_fine, dtype=np.float32) / _REFINE
+        self._fine = cv2.remap(
+            self.lut,
+            grid[None, :].repeat(n_fine, 0),
+            grid[:, None].repeat(n_fine, 1),
+            cv2.INTER_LINEAR,
+        )
+        self._lut_scale = (n_fine - 1) / (2 * MAX_SLOPE)
 
     @property
     def flat_color(self) -> np.ndarray:
@@ -62,8 +73,8 @@ class Shader:
         """RGB shading (h x w x 3 uint8) of an indentation map (m)."""
         # Slopes of the gel surface height h = -depth, straight into table coordinates.
         scale = -self._lut_scale / (8.0 * self.m_per_px)
-        delta = (_LUT_SIZE - 1) / 2.0
+        delta = (self._fine.shape[0] - 1) / 2.0
         b = cv2.BORDER_REPLICATE
         u = cv2.Sobel(depth_m, cv2.CV_32F, 1, 0, ksize=3, scale=scale, delta=delta, borderType=b)
         v = cv2.Sobel(depth_m, cv2.CV_32F, 0, 1, ksize=3, scale=scale, delta=delta, borderType=b)
-        return cv2.remap(self.lut, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return cv2.remap(self._fine, u, v, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
