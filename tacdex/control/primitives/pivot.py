@@ -1,0 +1,88 @@
+"""Pivot primitive: the box rotates by 90 deg about one of its bottom edges, which stays on
+the table, and lands on the adjacent face.
+
+Two palms ride a frame rotating about the pivot edge (as in the lab's port): palm 0 pushes
+the rear face (opposite the tipping direction) a quarter height above its centre, palm 1
+holds the top face a quarter width towards the pivot, i.e. nearly above the edge (the
+planar contact model of :func:`tacdex.control.setups.pivot_setup`).
+Phases: 0 = rotating.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from tacdex.control.placements import Box, PlanarPose, rot_z
+from tacdex.control.primitives.trajectory import (
+    PoseTrajectory,
+    PrimitivePlan,
+    axis_angle,
+    frame_from_z,
+)
+from tacdex.errors import ConfigError
+
+#: Tipping directions in the box's yaw frame (``+x``: along R_z(yaw) e_x).
+PIVOT_DIRECTIONS: tuple[str, ...] = ("+x", "-x", "+y", "-y")
+ANGLE_STEP_RAD: float = math.radians(1.0)
+_UP = np.array([0.0, 0.0, 1.0])
+
+
+def pivot_direction(start: PlanarPose, direction: str) -> np.ndarray:
+    """World unit vector (horizontal) of ``direction`` for a box at ``start``."""
+    if direction not in PIVOT_DIRECTIONS:
+        raise ConfigError("direction", direction, f"one of {PIVOT_DIRECTIONS}")
+    local = {"+x": (1.0, 0.0), "-x": (-1.0, 0.0), "+y": (0.0, 1.0), "-y": (0.0, -1.0)}
+    lx, ly = local[direction]
+    return rot_z(start.yaw_rad) @ np.array([lx, ly, 0.0])
+
+
+def _geometry(
+    box: Box, start: PlanarPose, direction: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+    d = pivot_direction(start, direction)
+    r0 = start.rotation()
+    depth = float(np.abs(r0.T @ d) @ np.asarray(box.size_m))  # extent along d (m)
+    h = box.height_on(start.face)
+    pivot = start.position(box) + 0.5 * depth * d - 0.5 * h * _UP
+    return d, np.cross(_UP, d), pivot, depth, h
+
+
+def pivot_result(box: Box, start: PlanarPose, direction: str) -> PlanarPose:
+    """The planar pose after pivoting ``start`` towards ``direction``."""
+    _, axis, pivot, _, _ = _geometry(box, start, direction)
+    rot = axis_angle(axis, math.pi / 2)
+    centre = pivot + rot @ (start.position(box) - pivot)
+    return PlanarPose.from_rotation(centre[0], centre[1], rot @ start.rotation())
+
+
+def pivot_plan(
+    box: Box, start: PlanarPose, direction: str, angle_step_rad: float = ANGLE_STEP_RAD
+) -> PrimitivePlan:
+    """Pivot the box at ``start`` by 90 deg towards ``direction`` about its bottom edge."""
+    if not (math.isfinite(angle_step_rad) and 0 < angle_step_rad <= math.pi / 4):
+        raise ConfigError("angle_step_rad", angle_step_rad, "(0, pi/4] rad")
+    d, axis, pivot, depth, h = _geometry(box, start, direction)
+    c0, r0 = start.position(box), start.rotation()
+    palms0 = [
+        (c0 - 0.5 * depth * d + 0.25 * h * _UP, frame_from_z(d, _UP)),
+        (c0 + 0.25 * depth * d + 0.5 * h * _UP, frame_from_z(-_UP, d)),
+    ]
+    n = 1 + math.ceil((math.pi / 2) / angle_step_rad - 1e-9)
+    angles = np.linspace(0.0, math.pi / 2, n)
+    obj_p, obj_r = [], []
+    palm_p: list[list[np.ndarray]] = [[], []]
+    palm_r: list[list[np.ndarray]] = [[], []]
+    for a in angles:
+        rot = axis_angle(axis, float(a))
+        obj_p.append(pivot + rot @ (c0 - pivot))
+        obj_r.append(rot @ r0)
+        for j, (p, r) in enumerate(palms0):
+            palm_p[j].append(pivot + rot @ (p - pivot))
+            palm_r[j].append(rot @ r)
+    obj = PoseTrajectory.from_matrices(np.array(obj_p), np.array(obj_r))
+    palms = tuple(
+        PoseTrajectory.from_matrices(np.array(palm_p[j]), np.array(palm_r[j])) for j in range(2)
+    )
+    return PrimitivePlan("pivot", obj, palms, np.zeros(n, dtype=np.int64))

@@ -1,0 +1,174 @@
+"""Push primitive: the box follows a Dubins path between planar poses, pushed by one palm.
+
+Dubins paths (shortest curves of bounded curvature with fixed start and end headings) are
+built from the six words LSL, RSR, LSR, RSL, RLR, LRL; each candidate is integrated in closed
+form and kept only when it really ends at the goal, and the shortest is taken. The lab's
+port used a turning radius of 0.125 m and samples every 7.5 mm.
+
+The palm pushes the box's face opposite to its body +x axis (box heading = path heading),
+at the centre of that face; its z axis points along the heading into the box.
+Phases: 0 = pushing along the path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from tacdex.control.placements import Box, PlanarPose, face_rotation
+from tacdex.control.primitives.trajectory import PoseTrajectory, PrimitivePlan, frame_from_z
+from tacdex.errors import ConfigError, InfeasibleError
+
+TURNING_RADIUS_M: float = 0.125
+SAMPLE_STEP_M: float = 0.0075
+_TAU = 2.0 * math.pi
+
+
+def _mod2pi(a: float) -> float:
+    r = a % _TAU
+    return 0.0 if r > _TAU - 1e-10 else r  # a turn of 2 pi - eps is a rounding artefact
+
+
+@dataclass(frozen=True)
+class DubinsPath:
+    """A Dubins path: start pose (x, y, heading) (m, m, rad), word, segment lengths (m)."""
+
+    start: tuple[float, float, float]
+    word: str
+    segments_m: tuple[float, float, float]
+    radius_m: float
+
+    @property
+    def length_m(self) -> float:
+        """Total path length (m)."""
+        return float(sum(self.segments_m))
+
+    def pose_at(self, s_m: float) -> tuple[float, float, float]:
+        """Pose (x, y, heading) after arc length ``s_m`` (clipped to the path)."""
+        x, y, th = self.start
+        left = min(max(s_m, 0.0), self.length_m)
+        for kind, seg in zip(self.word, self.segments_m, strict=True):
+            d = min(left, seg)
+            x, y, th = _advance(x, y, th, kind, d, self.radius_m)
+            left -= d
+            if left <= 0.0:
+                break
+        return x, y, th
+
+    def sample(self, step_m: float = SAMPLE_STEP_M) -> np.ndarray:
+        """(N, 3) poses every ``step_m`` along the path, both ends included."""
+        n = max(1, math.ceil(self.length_m / step_m - 1e-9))
+        return np.array([self.pose_at(s) for s in np.linspace(0.0, self.length_m, n + 1)])
+
+
+def _advance(
+    x: float, y: float, th: float, kind: str, d: float, r: float
+) -> tuple[float, float, float]:
+    if kind == "S":
+        return x + d * math.cos(th), y + d * math.sin(th), th
+    sign = 1.0 if kind == "L" else -1.0
+    dth = sign * d / r
+    x += sign * r * (math.sin(th + dth) - math.sin(th))
+    y -= sign * r * (math.cos(th + dth) - math.cos(th))
+    return x, y, th + dth
+
+
+def _words(alpha: float, beta: float, d: float) -> dict[str, tuple[float, float, float]]:
+    """Normalised (unit radius) segment lengths of each feasible Dubins word."""
+    sa, sb, ca, cb = math.sin(alpha), math.sin(beta), math.cos(alpha), math.cos(beta)
+    cab = math.cos(alpha - beta)
+    out: dict[str, tuple[float, float, float]] = {}
+    p2 = 2 + d * d - 2 * cab + 2 * d * (sa - sb)
+    if p2 >= -1e-10:
+        tmp = math.atan2(cb - ca, d + sa - sb)
+        out["LSL"] = (_mod2pi(-alpha + tmp), math.sqrt(max(p2, 0.0)), _mod2pi(beta - tmp))
+    p2 = 2 + d * d - 2 * cab + 2 * d * (sb - sa)
+    if p2 >= -1e-10:
+        tmp = math.atan2(ca - cb, d - sa + sb)
+        out["RSR"] = (_mod2pi(alpha - tmp), math.sqrt(max(p2, 0.0)), _mod2pi(-beta + tmp))
+    p2 = -2 + d * d + 2 * cab + 2 * d * (sa + sb)
+    if p2 >= -1e-10:
+        p = math.sqrt(max(p2, 0.0))
+        tmp = math.atan2(-ca - cb, d + sa + sb) - math.atan2(-2.0, p)
+        out["LSR"] = (_mod2pi(-alpha + tmp), p, _mod2pi(-beta + tmp))
+    p2 = -2 + d * d + 2 * cab - 2 * d * (sa + sb)
+    if p2 >= -1e-10:
+        p = math.sqrt(max(p2, 0.0))
+        tmp = math.atan2(ca + cb, d - sa - sb) - math.atan2(2.0, p)
+        out["RSL"] = (_mod2pi(alpha - tmp), p, _mod2pi(beta - tmp))
+    tmp = (6 - d * d + 2 * cab + 2 * d * (sa - sb)) / 8
+    if abs(tmp) <= 1:
+        p = _mod2pi(_TAU - math.acos(tmp))
+        t = _mod2pi(alpha - math.atan2(ca - cb, d - sa + sb) + p / 2)
+        out["RLR"] = (t, p, _mod2pi(alpha - beta - t + p))
+    tmp = (6 - d * d + 2 * cab + 2 * d * (sb - sa)) / 8
+    if abs(tmp) <= 1:
+        p = _mod2pi(_TAU - math.acos(tmp))
+        t = _mod2pi(-alpha - math.atan2(ca - cb, d + sa - sb) + p / 2)
+        out["LRL"] = (t, p, _mod2pi(-alpha + beta - t + p))
+    return out
+
+
+def dubins_path(
+    start: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    radius_m: float = TURNING_RADIUS_M,
+) -> DubinsPath:
+    """Shortest Dubins path from ``start`` to ``goal`` (x, y, heading) in (m, m, rad)."""
+    if not (math.isfinite(radius_m) and radius_m > 0):
+        raise ConfigError("radius_m", radius_m, "a finite radius > 0 m")
+    x0, y0, th0 = (float(v) for v in start)
+    x1, y1, th1 = (float(v) for v in goal)
+    dx, dy = x1 - x0, y1 - y0
+    d = math.hypot(dx, dy) / radius_m
+    phi = math.atan2(dy, dx) if d > 0 else 0.0
+    alpha, beta = _mod2pi(th0 - phi), _mod2pi(th1 - phi)
+    best: DubinsPath | None = None
+    for word, segs in _words(alpha, beta, d).items():
+        cand = DubinsPath((x0, y0, th0), word, tuple(s * radius_m for s in segs), radius_m)
+        ex, ey, eth = cand.pose_at(cand.length_m)
+        err = math.hypot(ex - x1, ey - y1) + radius_m * abs(
+            math.atan2(math.sin(eth - th1), math.cos(eth - th1))
+        )
+        if err < 1e-6 * max(1.0, radius_m) and (best is None or cand.length_m < best.length_m):
+            best = cand
+    if best is None:  # pragma: no cover - every pair of poses has a Dubins path
+        raise InfeasibleError("no Dubins path found", problem=(start, goal), status="no word")
+    return best
+
+
+def push_plan(
+    box: Box,
+    start: PlanarPose,
+    goal: PlanarPose,
+    radius_m: float = TURNING_RADIUS_M,
+    step_m: float = SAMPLE_STEP_M,
+) -> PrimitivePlan:
+    """Push the box from ``start`` to ``goal`` (same placement) along a Dubins path."""
+    if start.face != goal.face:
+        raise ConfigError(
+            "goal.face", goal.face, f"the start face {start.face} (push keeps the placement)"
+        )
+    if not (math.isfinite(step_m) and step_m > 0):
+        raise ConfigError("step_m", step_m, "a finite step > 0 m")
+    path = dubins_path(
+        (start.x_m, start.y_m, start.yaw_rad), (goal.x_m, goal.y_m, goal.yaw_rad), radius_m
+    )
+    samples = path.sample(step_m)
+    # The heading is R_z(yaw) e_x; in the body it is R_face^T e_x for every yaw.
+    heading_body = face_rotation(start.face).T @ np.array([1.0, 0.0, 0.0])
+    half = 0.5 * float(np.abs(heading_body) @ np.asarray(box.size_m))
+    obj_p, obj_r, palm_p, palm_r = [], [], [], []
+    for x, y, th in samples:
+        pose = PlanarPose(x, y, th, start.face)
+        centre = pose.position(box)
+        heading = np.array([math.cos(th), math.sin(th), 0.0])
+        obj_p.append(centre)
+        obj_r.append(pose.rotation())
+        palm_p.append(centre - half * heading)
+        palm_r.append(frame_from_z(heading, np.array([0.0, 0.0, 1.0])))
+    obj = PoseTrajectory.from_matrices(np.array(obj_p), np.array(obj_r))
+    palm = PoseTrajectory.from_matrices(np.array(palm_p), np.array(palm_r))
+    return PrimitivePlan("push", obj, (palm,), np.zeros(len(obj), dtype=np.int64))

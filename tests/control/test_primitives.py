@@ -1,0 +1,193 @@
+"""Primitive planners: closed-form path lengths, geometry invariants, independent slerp."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation, Slerp
+
+from tacdex.control.placements import (
+    FACES,
+    Box,
+    PlanarPose,
+    down_face,
+    face_axis,
+    face_rotation,
+)
+from tacdex.control.primitives import (
+    dubins_path,
+    grasp_plan,
+    pivot_plan,
+    pivot_result,
+    pull_plan,
+    push_plan,
+)
+from tacdex.control.primitives.pivot import PIVOT_DIRECTIONS
+from tacdex.control.primitives.trajectory import matrix_from_quat, quat_from_matrix
+from tacdex.errors import ConfigError
+
+R = 0.125
+BOX = Box((0.09, 0.143, 0.052), 0.1)
+
+
+def _vertices(box: Box, x_wo: np.ndarray) -> np.ndarray:
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    local = 0.5 * signs * np.asarray(box.size_m)
+    return local @ x_wo[:3, :3].T + x_wo[:3, 3]
+
+
+def test_quaternion_helpers_match_scipy() -> None:
+    rots = Rotation.random(50, random_state=np.random.default_rng(0).integers(1 << 31))
+    for r in rots:
+        q = quat_from_matrix(r.as_matrix())
+        ref = r.as_quat()
+        assert min(np.abs(q - ref).max(), np.abs(q + ref).max()) < 1e-9
+        np.testing.assert_allclose(matrix_from_quat(q), r.as_matrix(), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("goal", "length"),
+    [
+        ((1.0, 0.0, 0.0), 1.0),  # straight line
+        ((R, R, math.pi / 2), math.pi * R / 2),  # quarter circle to the left
+        ((R, -R, -math.pi / 2), math.pi * R / 2),  # quarter circle to the right
+        ((0.0, 2 * R, math.pi), math.pi * R),  # U-turn
+        ((0.0, -2 * R, -math.pi), math.pi * R),  # U-turn to the right
+        ((0.0, 0.0, 0.0), 0.0),  # already there
+        ((R + 0.3, R, math.pi / 2), math.pi * R / 2 + 0.3),  # straight then quarter turn
+    ],
+)
+def test_dubins_closed_form_lengths(goal, length) -> None:
+    path = dubins_path((0.0, 0.0, 0.0), goal, R)
+    assert math.isclose(path.length_m, length, rel_tol=1e-9, abs_tol=1e-12)
+
+
+def test_dubins_paths_end_at_goal_respect_curvature_and_reverse_symmetry() -> None:
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        s = (*rng.uniform(-0.5, 0.5, 2), rng.uniform(-math.pi, math.pi))
+        g = (*rng.uniform(-0.5, 0.5, 2), rng.uniform(-math.pi, math.pi))
+        path = dubins_path(s, g, R)
+        pts = path.sample(0.0075)
+        np.testing.assert_allclose(pts[0], s, atol=1e-12)
+        assert np.hypot(*(pts[-1, :2] - g[:2])) < 1e-6
+        assert abs(math.remainder(pts[-1, 2] - g[2], 2 * math.pi)) < 1e-6
+        step = np.hypot(*np.diff(pts[:, :2], axis=0).T)
+        assert step.max() <= 0.0075 + 1e-9
+        dth = np.abs(np.diff(pts[:, 2]))
+        arc = path.length_m / (len(pts) - 1)
+        assert dth.max() <= arc / R + 1e-9  # curvature never exceeds 1/R
+        assert path.length_m >= math.hypot(g[0] - s[0], g[1] - s[1]) - 1e-12
+        back = dubins_path((g[0], g[1], g[2] + math.pi), (s[0], s[1], s[2] + math.pi), R)
+        assert math.isclose(back.length_m, path.length_m, rel_tol=1e-9)
+
+
+def test_push_plan_samples_and_palm_behind_the_box() -> None:
+    start, goal = PlanarPose(0.0, 0.0, 0.2, 0), PlanarPose(0.4, 0.1, -0.3, 0)
+    plan = push_plan(BOX, start, goal)
+    path = dubins_path((0.0, 0.0, 0.2), (0.4, 0.1, -0.3), R)
+    assert len(plan) == math.ceil(path.length_m / 0.0075 - 1e-9) + 1
+    np.testing.assert_allclose(plan.object.matrices()[-1], goal.matrix(BOX), atol=1e-6)
+    rel = plan.palm_in_object(0)
+    np.testing.assert_allclose(rel, np.repeat(rel[:1], len(plan), 0), atol=1e-9)
+    # palm on the -x face centre, z axis along body +x (into the box)
+    np.testing.assert_allclose(rel[0, :3, 3], [-BOX.size_m[0] / 2, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(rel[0, :3, 2], [1.0, 0.0, 0.0], atol=1e-12)
+    with pytest.raises(ConfigError):
+        push_plan(BOX, start, PlanarPose(0.4, 0.1, 0.0, 1))
+
+
+def test_pull_plan_is_linear_plus_slerp() -> None:
+    start, goal = PlanarPose(0.0, 0.0, 0.0, 2), PlanarPose(0.3, -0.2, 1.2, 2)
+    plan = pull_plan(BOX, start, goal)
+    dist = math.hypot(0.3, 0.2)
+    assert len(plan) == 1 + math.ceil(125 * dist)
+    pos = plan.object.positions_m
+    step = np.diff(pos, axis=0)
+    np.testing.assert_allclose(step, np.repeat(step[:1], len(step), 0), atol=1e-12)
+    np.testing.assert_allclose(step.sum(0), goal.position(BOX) - start.position(BOX), atol=1e-12)
+    key = Rotation.from_matrix([start.rotation(), goal.rotation()])
+    ref = Slerp([0.0, 1.0], key)(np.linspace(0, 1, len(plan))).as_matrix()
+    np.testing.assert_allclose(plan.object.rotations(), ref, atol=1e-9)
+    rel = plan.palm_in_object(0)
+    np.testing.assert_allclose(rel, np.repeat(rel[:1], len(plan), 0), atol=1e-9)
+    top = plan.palms[0].positions_m[:, 2] - pos[:, 2]
+    np.testing.assert_allclose(top, BOX.height_on(2) / 2)
+    np.testing.assert_allclose(
+        plan.palms[0].rotations()[:, :, 2], [[0, 0, -1]] * len(plan), atol=1e-12
+    )
+
+
+@pytest.mark.parametrize("face", range(6))
+def test_placements_put_the_face_down(face: int) -> None:
+    axis, sign = face_axis(face)
+    normal = np.zeros(3)
+    normal[axis] = sign
+    np.testing.assert_allclose(face_rotation(face) @ normal, [0, 0, -1], atol=1e-12)
+    pose = PlanarPose(0.1, -0.2, 0.7, face)
+    assert down_face(pose.rotation()) == face
+    back = PlanarPose.from_rotation(0.1, -0.2, pose.rotation())
+    assert back.face == face and math.isclose(back.yaw_rad, 0.7, abs_tol=1e-12)
+    assert math.isclose(_vertices(BOX, pose.matrix(BOX))[:, 2].min(), 0.0, abs_tol=1e-12)
+
+
+@pytest.mark.parametrize("direction", PIVOT_DIRECTIONS)
+@pytest.mark.parametrize("face", [0, 3, 4])
+def test_pivot_keeps_the_edge_on_the_table(direction: str, face: int) -> None:
+    start = PlanarPose(0.05, 0.02, 0.4, face)
+    plan = pivot_plan(BOX, start, direction)
+    verts = np.array([_vertices(BOX, m) for m in plan.object.matrices()])
+    assert verts[:, :, 2].min() >= -1e-9  # never through the table
+    on_edge = np.flatnonzero(np.all(np.abs(verts[:, :, 2]) < 1e-9, axis=0))
+    assert len(on_edge) == 2  # exactly the pivot edge touches all along
+    np.testing.assert_allclose(
+        verts[:, on_edge], np.repeat(verts[:1, on_edge], len(plan), 0), atol=1e-9
+    )
+    end = pivot_result(BOX, start, direction)
+    np.testing.assert_allclose(plan.object.matrices()[-1], end.matrix(BOX), atol=1e-9)
+    assert face_axis(end.face)[0] != face_axis(face)[0]  # an adjacent face is now down
+    for j in range(2):
+        rel = plan.palm_in_object(j)
+        np.testing.assert_allclose(rel, np.repeat(rel[:1], len(plan), 0), atol=1e-9)
+        # the palm origin lies on a box face and its z axis is that face's inward normal
+        p, z = rel[0, :3, 3], rel[0, :3, 2]
+        k = int(np.argmax(np.abs(z)))
+        assert math.isclose(abs(z[k]), 1.0, abs_tol=1e-12)
+        assert math.isclose(p[k], -np.sign(z[k]) * BOX.size_m[k] / 2, abs_tol=1e-12)
+
+
+def test_grasp_lifts_moves_and_places() -> None:
+    start, goal = PlanarPose(0.0, 0.0, 0.0, 0), PlanarPose(0.2, 0.1, 1.0, 1)  # flip over
+    plan = grasp_plan(BOX, start, goal, axis=0)
+    assert np.all(np.diff(plan.phase) >= 0) and set(plan.phase.tolist()) == {0, 1, 2, 3, 4}
+    np.testing.assert_allclose(plan.object.matrices()[0], start.matrix(BOX), atol=1e-9)
+    np.testing.assert_allclose(plan.object.matrices()[-1], goal.matrix(BOX), atol=1e-9)
+    z = plan.object.positions_m[:, 2]
+    assert math.isclose(z.max() - BOX.height_on(0) / 2, 0.05, rel_tol=1e-9)
+    held = (plan.phase >= 1) & (plan.phase <= 3)
+    for j, sign in ((0, -1.0), (1, 1.0)):
+        rel = plan.palm_in_object(j)
+        np.testing.assert_allclose(rel[held], np.repeat(rel[held][:1], held.sum(), 0), atol=1e-9)
+        np.testing.assert_allclose(
+            rel[held][0, :3, 3], [sign * BOX.size_m[0] / 2, 0, 0], atol=1e-12
+        )
+        gap = np.abs(rel[:, 0, 3]) - BOX.size_m[0] / 2
+        assert math.isclose(gap[0], 0.02, abs_tol=1e-12)
+        assert math.isclose(gap[-1], 0.02, abs_tol=1e-12)
+        # the grasp axis stays horizontal at pick and place: palms never under the box
+        assert abs(plan.palms[j].rotations()[0][2, 2]) < 1e-9
+        assert abs(plan.palms[j].rotations()[-1][2, 2]) < 1e-9
+    with pytest.raises(ConfigError):
+        grasp_plan(BOX, start, goal, axis=2)  # z is vertical on both placements
+
+
+def test_faces_names_and_ids() -> None:
+    assert len(FACES) == 6 and len(set(FACES)) == 6
+    with pytest.raises(ConfigError):
+        PlanarPose(0.0, 0.0, 0.0, 6)
+    with pytest.raises(ConfigError):
+        PlanarPose(0.0, 0.0, 0.0, "top")
+    with pytest.raises(ConfigError):
+        Box((0.09, 0.0, 0.05))
