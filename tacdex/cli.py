@@ -24,7 +24,9 @@ COMMAND_MODULES: tuple[str, ...] = (
     "tacdex.perception.cli",
     "tacdex.datasets.cli",
     "tacdex.control.cli",
+    "tacdex.control.run_cli",
     "tacdex.control.pusher_slider.cli",
+    "tacdex.perception.cnn.cli",
 )
 
 
