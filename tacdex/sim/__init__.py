@@ -21,10 +21,27 @@ from tacdex.sim.frame import (
     TactileSensor,
     stack_frames,
 )
-from tacdex.sim.pybullet_sensor import PybulletGelSlim, create_object, create_palm
-from tacdex.sim.scripted import ScriptedPress, render_scripted
 from tacdex.sim.sensor_model import GelSlimModel
 from tacdex.sim.shapes import Box, Cylinder, Shape, Sphere, make_shape
+
+# Names that need pybullet load it only when first used, so the pure sensor model (and the
+# estimators that import the frame contract) start without it.
+_LAZY = {
+    "PybulletGelSlim": "tacdex.sim.pybullet_sensor",
+    "create_object": "tacdex.sim.pybullet_sensor",
+    "create_palm": "tacdex.sim.pybullet_sensor",
+    "ScriptedPress": "tacdex.sim.scripted",
+    "render_scripted": "tacdex.sim.scripted",
+}
+
+
+def __getattr__(name: str) -> object:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'tacdex.sim' has no attribute {name!r}")
+
 
 __all__ = [
     "PER_FRAME_KEYS",
