@@ -1,8 +1,9 @@
 """``tacdex demo``: the main job with sensible defaults.
 
-Today: a scripted press / slide / twist of a box edge against a simulated GelSlim 3.0,
-written as a rerun recording (.rrd) and a PNG contact sheet (RGB with the true contact line,
-depth, marker flow over the stick/slip masks); prints their paths and a summary.
+A scripted press / slide / twist of a box edge against a simulated GelSlim 3.0, run through
+the OpenCV estimators (which see only the images), written as a rerun recording (.rrd) and a
+PNG contact sheet (RGB with the true and the estimated contact line, depth, marker flow over
+the stick/slip masks); prints their paths and a summary of the estimates against the truth.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ import argparse
 import json
 import math
 from pathlib import Path
+
+import numpy as np
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,8 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    import numpy as np
-
+    from tacdex.perception.estimator import OpenCVEstimator
     from tacdex.sim import ImageOptions, ScriptedPress, SlipState, render_scripted
     from tacdex.viz.contact_sheet import contact_sheet
     from tacdex.viz.rerun_log import write_recording
@@ -47,15 +49,37 @@ def _demo(args: argparse.Namespace) -> int:
         approach_frames=15,
     )
     frames = render_scripted(scenario, options=ImageOptions.noisy(), seed=args.seed)
-    rrd = write_recording(frames, args.out / "demo.rrd")
-    png = contact_sheet(frames, args.out / "demo_contact_sheet.png", rows=4)
+    estimator = OpenCVEstimator()
+    estimates = []
+    for f in frames:
+        e = estimator.estimate(f)
+        line = None if e.contact.line is None else e.contact.line.as_array()
+        estimates.append((line, int(e.slip.state)))
+    rrd = write_recording(frames, args.out / "demo.rrd", estimates=estimates)
+    png = contact_sheet(frames, args.out / "demo_contact_sheet.png", rows=4, estimates=estimates)
     states = np.bincount([f.slip_state for f in frames], minlength=4)
+    angle_err, offset_err = [], []
+    for f, (line, _) in zip(frames, estimates, strict=True):
+        if line is not None and np.all(np.isfinite(f.contact_line)):
+            d = (line[0] - f.contact_line[0] + np.pi / 2) % np.pi - np.pi / 2
+            angle_err.append(abs(np.degrees(d)))
+            offset_err.append(abs(line[1] - f.contact_line[1]) * 1e3)
+    slip_acc = np.mean([f.slip_state == s for f, (_, s) in zip(frames, estimates, strict=True)])
     summary = {
         "rrd": str(rrd),
         "contact_sheet": str(png),
         "frames": len(frames),
         "slip_states": {SlipState(i).name.lower(): int(n) for i, n in enumerate(states)},
         "max_normal_force_n": round(max(f.normal_force_n for f in frames), 3),
+        "estimates": {
+            "line_angle_err_deg_median": _median(angle_err),
+            "line_offset_err_mm_median": _median(offset_err),
+            "slip_accuracy": round(float(slip_acc), 3),
+        },
     }
     print(json.dumps(summary, indent=2))
     return 0
+
+
+def _median(values: list[float]) -> float | None:
+    return round(float(np.median(values)), 4) if values else None

@@ -20,9 +20,17 @@ from tacdex.viz.rerun_log import line_segment_px
 
 
 def contact_sheet(
-    frames: list[TactileFrame], path: str | Path, rows: int = 4, flow_scale: float = 3.0
+    frames: list[TactileFrame],
+    path: str | Path,
+    rows: int = 4,
+    flow_scale: float = 3.0,
+    estimates: list[tuple[np.ndarray | None, int]] | None = None,
 ) -> Path:
-    """Save a contact sheet of ``rows`` evenly spaced frames to ``path`` (PNG, atomic)."""
+    """Save a contact sheet of ``rows`` evenly spaced frames to ``path`` (PNG, atomic).
+
+    ``estimates``: optional (contact line or None, slip state) per frame, drawn in red beside
+    the true line and named in the title.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     idx = np.unique(np.linspace(0, len(frames) - 1, min(rows, len(frames))).round().astype(int))
@@ -33,7 +41,14 @@ def contact_sheet(
         seg = line_segment_px(f.contact_line, f.shape, f.mm_per_px)
         if seg is not None:
             row[0].plot(seg[:, 0], seg[:, 1], "-", color="lime", lw=1.5, label="true line")
-        row[0].set_title(f"frame {k}  t={f.t_s * 1e3:.0f} ms  {SlipState(f.slip_state).name}")
+        title = f"frame {k}  t={f.t_s * 1e3:.0f} ms  true {SlipState(f.slip_state).name}"
+        if estimates is not None:
+            est_line, est_slip = estimates[k]
+            est = None if est_line is None else line_segment_px(est_line, f.shape, f.mm_per_px)
+            if est is not None:
+                row[0].plot(est[:, 0], est[:, 1], "--", color="red", lw=1.2, label="estimate")
+            title += f" / est {SlipState(est_slip).name}"
+        row[0].set_title(title, fontsize=9)
         im = row[1].imshow(f.depth_mm, cmap="magma")
         fig.colorbar(im, ax=row[1], fraction=0.035, label="depth (mm)")
         row[1].set_title(f"normal force {f.normal_force_n:.2f} N")

@@ -55,6 +55,22 @@ def sensor_blueprint(prefixes: Iterable[str]) -> rrb.Blueprint:
     return rrb.Blueprint(rrb.Horizontal(*cols), collapse_panels=True)
 
 
+def log_estimate(
+    rec: rr.RecordingStream,
+    frame: TactileFrame,
+    line: np.ndarray | None,
+    slip_state: int,
+    prefix: str = "sensor",
+) -> None:
+    """Log an estimator's contact line (red, beside the true one) and slip state."""
+    seg = None if line is None else line_segment_px(line, frame.shape, frame.mm_per_px)
+    if seg is not None:
+        rec.log(f"{prefix}/rgb/est_line", rr.LineStrips2D([seg], colors=[255, 40, 40], radii=1.0))
+    else:
+        rec.log(f"{prefix}/rgb/est_line", rr.Clear(recursive=False))
+    rec.log(f"{prefix}/signals/slip_state_est", rr.Scalars(float(slip_state)))
+
+
 def log_frame(rec: rr.RecordingStream, frame: TactileFrame, prefix: str = "sensor") -> None:
     """Log one frame (images, marker flow, masks, true contact line, signals)."""
     rec.log(f"{prefix}/rgb", rr.Image(frame.rgb))
@@ -86,8 +102,17 @@ def log_frame(rec: rr.RecordingStream, frame: TactileFrame, prefix: str = "senso
         rec.log(f"{prefix}/signals/slip_state", rr.Scalars(float(frame.slip_state)))
 
 
-def write_recording(frames: list[TactileFrame], path: str | Path, prefix: str = "sensor") -> Path:
-    """Write ``frames`` to a rerun recording at ``path`` (atomic: temp file, then rename)."""
+def write_recording(
+    frames: list[TactileFrame],
+    path: str | Path,
+    prefix: str = "sensor",
+    estimates: list[tuple[np.ndarray | None, int]] | None = None,
+) -> Path:
+    """Write ``frames`` to a rerun recording at ``path`` (atomic: temp file, then rename).
+
+    ``estimates``, when given, holds one (contact line or None, slip state) per frame, logged
+    beside the truth.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
@@ -98,6 +123,8 @@ def write_recording(frames: list[TactileFrame], path: str | Path, prefix: str = 
         rec.set_time("frame", sequence=i)
         rec.set_time("time", duration=float(f.t_s))
         log_frame(rec, f, prefix)
+        if estimates is not None:
+            log_estimate(rec, f, estimates[i][0], estimates[i][1], prefix)
     rec.flush()
     rec.disconnect()
     os.replace(tmp, path)

@@ -140,4 +140,8 @@ def test_demo_writes_recording_and_sheet(tmp_path, capsys):
     assert (tmp_path / "demo.rrd").stat().st_size > 0
     assert (tmp_path / "demo_contact_sheet.png").read_bytes()[:4] == b"\x89PNG"
     assert summary["frames"] == 25
-    assert recording_rows(tmp_path / "demo.rrd")["/sensor/rgb"] == 25
+    rows = recording_rows(tmp_path / "demo.rrd")
+    assert rows["/sensor/rgb"] == 25 and rows["/sensor/rgb/est_line"] == 25
+    # The estimators saw only images, yet the edge they found is the true one.
+    assert summary["estimates"]["line_angle_err_deg_median"] < 0.5
+    assert summary["estimates"]["line_offset_err_mm_median"] < 0.15
