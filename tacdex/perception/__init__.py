@@ -1,0 +1,1 @@
+"""tacdex.perception."""

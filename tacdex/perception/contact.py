@@ -1,0 +1,380 @@
+"""Contact region and geometry from a tactile image and its no-contact reference.
+
+Pipeline (DESIGN.md §4): both images are reduced by ``scale`` (area averaging), the dark
+markers are removed by a grey-level closing, the per-pixel colour difference is normalised
+by the reference brightness (so vignetting and uneven light cancel), smoothed, thresholded
+at a noise-adaptive level, cleaned with morphology and hole-filled. From the region's
+moments come the centroid, area and an equivalent ellipse; a line-like region (box edge,
+cylinder side) gives the contact line: angle from +u towards +v, signed offset from the
+image centre along the normal ``n = (-sin a, cos a)`` and length.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from tacdex.errors import ConfigError
+from tacdex.perception.io import validate_mm_per_px, validate_pair
+from tacdex.perception.line_fit import ridge_offset, wrap_line_angle
+from tacdex.perception.markers import MarkerDetectorConfig, detect_markers_with_mask
+
+CONTACT_TYPES: tuple[str, ...] = ("none", "point", "line", "patch")
+_SUM_CHANNELS = np.ones((1, 3), np.float32)
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    """Contact-region settings.
+
+    Attributes:
+        scale: integer image reduction before processing (1 = full resolution).
+        marker_dilate_px: growth (full-resolution px) of the marker mask left out of the
+            difference.
+        smooth_sigma_px: Gaussian smoothing of the difference (reduced px).
+        threshold_sigmas: threshold in robust noise units of the difference.
+        min_threshold: lowest threshold (relative colour difference, 0-1 scale x 255).
+        relative: threshold as a fraction of the peak difference (keeps the region to the
+            contact rather than its shaded skirt).
+        core_relative: the same for the core region (where markers stick longest).
+        min_area_mm2: smaller regions count as no contact.
+        line_elongation: major/minor axis ratio above which a region is a line.
+        point_max_area_mm2: compact, filled regions up to this area are point-like.
+        hollow_patch: a region whose raw (unfilled) mask covers less than this fraction of
+            its filled area is a flat patch (a flat face shades only at its rim).
+    """
+
+    scale: int = 2
+    marker_dilate_px: int = 1
+    smooth_sigma_px: float = 1.0
+    threshold_sigmas: float = 6.0
+    min_threshold: float = 6.0
+    relative: float = 0.25
+    core_relative: float = 0.5
+    min_area_mm2: float = 0.8
+    line_elongation: float = 3.0
+    point_max_area_mm2: float = 150.0
+    hollow_patch: float = 0.6
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.scale, int) and 1 <= self.scale <= 8):
+            raise ConfigError("scale", self.scale, "an integer in [1, 8]")
+        if not (isinstance(self.marker_dilate_px, int) and self.marker_dilate_px >= 0):
+            raise ConfigError("marker_dilate_px", self.marker_dilate_px, "an integer >= 0")
+        for name in ("smooth_sigma_px", "threshold_sigmas", "min_threshold", "min_area_mm2"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(name, v, "a finite number >= 0")
+        if not (math.isfinite(self.line_elongation) and self.line_elongation > 1):
+            raise ConfigError("line_elongation", self.line_elongation, "a number > 1")
+        if not (0 <= self.relative < 1):
+            raise ConfigError("relative", self.relative, "a fraction in [0, 1)")
+        if not (0 <= self.hollow_patch <= 1):
+            raise ConfigError("hollow_patch", self.hollow_patch, "a fraction in [0, 1]")
+
+
+@dataclass
+class LineEstimate:
+    """Contact line in the sensor frame (SI units).
+
+    ``angle_rad`` in [-pi/2, pi/2) from +u (x) towards +v (y); ``offset_m`` signed distance
+    from the image centre along ``n = (-sin, cos)``; ``length_m`` along the line.
+    ``angle_std_rad`` and ``offset_std_m`` are fit uncertainties (1 sigma).
+    """
+
+    angle_rad: float
+    offset_m: float
+    length_m: float
+    angle_std_rad: float = float("nan")
+    offset_std_m: float = float("nan")
+
+    def as_array(self) -> np.ndarray:
+        """``(angle_rad, offset_m, length_m)`` as in :attr:`TactileFrame.contact_line`."""
+        return np.array([self.angle_rad, self.offset_m, self.length_m], np.float64)
+
+
+@dataclass
+class EllipseEstimate:
+    """Equivalent ellipse of the region: centre (u, v), full axes (major, minor), angle."""
+
+    center_px: tuple[float, float]
+    axes_px: tuple[float, float]
+    angle_rad: float
+
+
+@dataclass
+class ContactEstimate:
+    """Contact geometry of one frame.
+
+    ``mask_small`` is the region on the reduced grid (``scale`` px per cell); :attr:`mask`
+    gives it at full resolution (H x W bool).
+    """
+
+    contact: bool
+    type: str
+    centroid_px: tuple[float, float] | None
+    area_px: float
+    area_mm2: float
+    line: LineEstimate | None
+    ellipse: EllipseEstimate | None
+    mask_small: np.ndarray
+    scale: int
+    shape: tuple[int, int]
+    core_small: np.ndarray | None = None
+
+    @property
+    def mask(self) -> np.ndarray:
+        """Contact region at full resolution, H x W bool."""
+        h, w = self.shape
+        m = self.mask_small.astype(np.uint8)
+        if self.scale > 1:
+            m = cv2.resize(
+                m,
+                (w // self.scale * self.scale, h // self.scale * self.scale),
+                interpolation=cv2.INTER_NEAREST,
+            )
+            m = cv2.copyMakeBorder(m, 0, h - m.shape[0], 0, w - m.shape[1], cv2.BORDER_REPLICATE)
+        return m.astype(bool)
+
+    def mask_at(
+        self, points_px: np.ndarray, erode_px: float = 0.0, core: bool = False
+    ) -> np.ndarray:
+        """True for each (u, v) point inside the region (optionally eroded by ``erode_px``).
+
+        ``core=True`` uses the core region (the strongest part of the contact signal, where
+        the object presses hardest) instead of the whole region.
+        """
+        src = self.core_small if core and self.core_small is not None else self.mask_small
+        m = src.astype(np.uint8)
+        k = round(2 * erode_px / self.scale) | 1
+        if erode_px > 0 and k >= 3:
+            m = cv2.erode(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+        pts = np.asarray(points_px, np.float64).reshape(-1, 2)
+        j = np.clip((pts[:, 0] // self.scale).astype(np.int64), 0, m.shape[1] - 1)
+        i = np.clip((pts[:, 1] // self.scale).astype(np.int64), 0, m.shape[0] - 1)
+        ok = np.all(np.isfinite(pts), axis=1)
+        return ok & (m[i, j] > 0)
+
+    def to_json(self) -> dict[str, object]:
+        """The ``tacdex estimate --json`` fields (display units in the key names)."""
+        line = None
+        if self.line is not None:
+            line = {
+                "angle_deg": math.degrees(self.line.angle_rad),
+                "offset_mm": self.line.offset_m * 1e3,
+                "length_mm": self.line.length_m * 1e3,
+            }
+        ellipse = None
+        if self.ellipse is not None:
+            ellipse = {
+                "center_px": [float(c) for c in self.ellipse.center_px],
+                "axes_px": [float(a) for a in self.ellipse.axes_px],
+                "angle_deg": math.degrees(self.ellipse.angle_rad),
+            }
+        return {
+            "contact": bool(self.contact),
+            "type": self.type,
+            "centroid_px": None
+            if self.centroid_px is None
+            else [float(c) for c in self.centroid_px],
+            "area_px": float(self.area_px),
+            "area_mm2": float(self.area_mm2),
+            "line": line,
+            "ellipse": ellipse,
+        }
+
+
+class ContactDetector:
+    """Contact region and geometry from (image, reference); caches the processed reference."""
+
+    def __init__(
+        self, config: ContactConfig | None = None, markers: MarkerDetectorConfig | None = None
+    ) -> None:
+        self.config = config or ContactConfig()
+        self.marker_config = markers or MarkerDetectorConfig()
+        self._ref_key: tuple[int, tuple[int, ...], bytes] | None = None
+        self._ref_proc: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        #: signed, smoothed per-channel difference of the last call (reduced grid, H' x W' x 3)
+        self.signed = np.zeros((0, 0, 3), np.float32)
+        #: core region of the last call (reduced grid, bool)
+        self.core = np.zeros((0, 0), bool)
+
+    def _reduce(self, img: np.ndarray) -> np.ndarray:
+        s = self.config.scale
+        if s == 1:
+            return img
+        h, w = img.shape[:2]
+        # bilinear at an exact factor 2 averages 2 x 2 blocks; INTER_AREA otherwise
+        interp = cv2.INTER_LINEAR if s == 2 else cv2.INTER_AREA
+        return cv2.resize(img, (w // s, h // s), interpolation=interp)
+
+    def _valid(self, marker_mask: np.ndarray | None, rgb: np.ndarray) -> np.ndarray:
+        """Reduced float32 weight map: 1 away from markers, 0 on them."""
+        if marker_mask is None:
+            marker_mask = detect_markers_with_mask(rgb, self.marker_config).mask
+        k = self.config.marker_dilate_px
+        if k > 0:
+            marker_mask = cv2.dilate(marker_mask, np.ones((2 * k + 1, 2 * k + 1), np.uint8))
+        return self._reduce(cv2.bitwise_not(marker_mask)).astype(np.float32) / 255
+
+    def _reference(self, rgb_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        key = (rgb_ref.ctypes.data, rgb_ref.shape, rgb_ref[::17, ::13].tobytes())
+        if key != self._ref_key or self._ref_proc is None:
+            ref = self._reduce(rgb_ref)
+            bright = cv2.GaussianBlur(ref.astype(np.float32).mean(axis=2), (0, 0), 8.0)
+            gain = (255.0 / np.maximum(bright, 8.0)).astype(np.float32)
+            self._ref_proc = (ref, gain, self._valid(None, rgb_ref))
+            self._ref_key = key
+        return self._ref_proc
+
+    def difference(
+        self, rgb: np.ndarray, rgb_ref: np.ndarray, marker_mask: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Brightness-normalised colour difference on the reduced grid (0-255 scale).
+
+        The signed per-channel difference is averaged over marker-free pixels (normalised
+        convolution, so markers of either frame leave no trace), then its absolute values
+        are summed over the channels. ``marker_mask`` (H x W uint8, non-zero on markers of
+        ``rgb``) is computed when not given.
+        """
+        ref, gain, valid_ref = self._reference(rgb_ref)
+        valid = self._valid(marker_mask, rgb)
+        np.multiply(valid, valid_ref, out=valid)
+        s = max(self.config.smooth_sigma_px, 0.5)
+        fv = cv2.subtract(self._reduce(rgb), ref, dtype=cv2.CV_32F)
+        fv *= valid[:, :, None]
+        d = cv2.GaussianBlur(fv, (0, 0), s)
+        wsum = cv2.GaussianBlur(valid, (0, 0), s)
+        # marker holes are filled from a coarser scale (normalised convolution at two
+        # scales), so the static marker grid leaves no bead pattern along the contact; the
+        # coarse blur runs on the half-resolution pyramid level (the same sigma in px)
+        h, w = valid.shape
+        a = np.float32(0.05)
+        cf = cv2.GaussianBlur(cv2.pyrDown(fv), (0, 0), 1.5 * s)
+        cw = cv2.GaussianBlur(cv2.pyrDown(valid), (0, 0), 1.5 * s)
+        d += a * cv2.resize(cf, (w, h), interpolation=cv2.INTER_LINEAR)
+        wsum += a * cv2.resize(cw, (w, h), interpolation=cv2.INTER_LINEAR)
+        np.maximum(wsum, np.float32(1e-3), out=wsum)
+        d *= (gain / wsum)[:, :, None]
+        self.signed = d
+        return cv2.transform(np.abs(d), _SUM_CHANNELS)
+
+    def region(self, diff: np.ndarray) -> tuple[np.ndarray, float]:
+        """Binary contact region (uint8 0/1, reduced grid) and its raw-fill fraction."""
+        cfg = self.config
+        sub = diff[::3, ::3].ravel()
+        half = sub.size // 2
+        med = float(np.partition(sub, half)[half])
+        mad = float(np.partition(np.abs(sub - med), half)[half])
+        floor = max(cfg.min_threshold, med + cfg.threshold_sigmas * 1.4826 * mad)
+        above = diff[diff > floor]
+        # robust peak: a high percentile of the contact signal, not the maximum (one stray
+        # marker residue must not move the threshold)
+        if above.size >= 10:
+            k = int(0.9 * (above.size - 1))
+            peak = float(np.partition(above, k)[k])
+        else:
+            peak = floor
+        thresh = max(floor, cfg.relative * peak)
+        raw = cv2.threshold(diff, thresh, 1, cv2.THRESH_BINARY)[1].astype(np.uint8)
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+        raw = cv2.morphologyEx(raw, cv2.MORPH_OPEN, kernel)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(raw, connectivity=8)
+        if n <= 1:
+            return np.zeros_like(raw), 1.0
+        areas = stats[1:, cv2.CC_STAT_AREA]
+        keep = np.flatnonzero(areas >= max(0.15 * areas.max(), 4)) + 1
+        if len(keep) < n - 1:  # drop the small components (else keep the mask as it is)
+            lut = np.zeros(n, np.uint8)
+            lut[keep] = 1
+            raw = lut[labels]
+        filled = raw.copy()
+        contours, _ = cv2.findContours(raw, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(filled, contours, -1, 1, thickness=cv2.FILLED)
+        fill = float(raw.sum()) / max(float(filled.sum()), 1.0)
+        self.core = (filled > 0) & (diff > max(thresh, cfg.core_relative * peak))
+        return filled, fill
+
+    def estimate(
+        self,
+        rgb: np.ndarray,
+        rgb_ref: np.ndarray,
+        mm_per_px: float,
+        marker_mask: np.ndarray | None = None,
+    ) -> ContactEstimate:
+        """Contact geometry of ``rgb`` against the no-contact ``rgb_ref`` (mm_per_px scale).
+
+        ``marker_mask`` (H x W uint8) marks the markers of ``rgb`` when already detected.
+        """
+        rgb, rgb_ref = validate_pair(rgb, rgb_ref)
+        mm_per_px = validate_mm_per_px(mm_per_px)
+        cfg = self.config
+        h, w = rgb.shape[:2]
+        diff = self.difference(rgb, rgb_ref, marker_mask)
+        small, fill = self.region(diff)
+        mom = cv2.moments(small, binaryImage=True)
+        area_px = float(mom["m00"]) * cfg.scale**2
+        area_mm2 = area_px * mm_per_px**2
+        if mom["m00"] <= 0 or area_mm2 < cfg.min_area_mm2:
+            empty = np.zeros_like(small)
+            return ContactEstimate(
+                False, "none", None, 0.0, 0.0, None, None, empty, cfg.scale, (h, w)
+            )
+        return self._geometry(small, mom, fill, (h, w), mm_per_px)
+
+    def _geometry(
+        self,
+        small: np.ndarray,
+        mom: dict[str, float],
+        fill: float,
+        shape: tuple[int, int],
+        mm_per_px: float,
+    ) -> ContactEstimate:
+        cfg = self.config
+        s = cfg.scale
+        h, w = shape
+        m00 = mom["m00"]
+        # reduced pixel (i, j) covers full-res pixels s*i .. s*i+s-1: centre s*i + (s-1)/2
+        cu = mom["m10"] / m00 * s + (s - 1) / 2
+        cv = mom["m01"] / m00 * s + (s - 1) / 2
+        cxx = mom["mu20"] / m00 * s * s
+        cyy = mom["mu02"] / m00 * s * s
+        cxy = mom["mu11"] / m00 * s * s
+        angle = 0.5 * math.atan2(2 * cxy, cxx - cyy)
+        tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+        disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
+        lam1, lam2 = tr / 2 + disc, max(tr / 2 - disc, 1e-9)
+        major, minor = 4 * math.sqrt(lam1), 4 * math.sqrt(lam2)
+        area_px = m00 * s * s
+        area_mm2 = area_px * mm_per_px**2
+        elong = math.sqrt(lam1 / lam2)
+        ellipse = EllipseEstimate((cu, cv), (major, minor), wrap_line_angle(angle))
+        line = None
+        if elong >= cfg.line_elongation:
+            kind = "line"
+            a = wrap_line_angle(angle)
+            ca, sa = math.cos(a), math.sin(a)
+            m_px = mm_per_px * 1e-3
+            x0, y0 = (w - 1) / 2, (h - 1) / 2
+            ys, xs = np.nonzero(small)
+            pu = xs * s + (s - 1) / 2 - cu
+            pv = ys * s + (s - 1) / 2 - cv
+            t_n = -sa * pu + ca * pv
+            t0 = ridge_offset(self.signed[ys, xs], t_n)
+            offset = (-sa * (cu - x0) + ca * (cv - y0) + t0) * m_px
+            proj = pu * ca + pv * sa
+            length_px = float(proj.max() - proj.min()) + s
+            n = max(m00, 2.0)
+            angle_std = math.sqrt(lam2 / (lam1 * n))
+            offset_std = math.sqrt(lam2 / n) * m_px
+            line = LineEstimate(a, offset, max(length_px, 0.0) * m_px, angle_std, offset_std)
+        elif fill < cfg.hollow_patch or area_mm2 > cfg.point_max_area_mm2:
+            kind = "patch"  # a flat face shades only at its rim: a hollow region
+        else:
+            kind = "point"  # a curved tip shades all over its compact region
+        return ContactEstimate(
+            True, kind, (cu, cv), area_px, area_mm2, line, ellipse, small, s, (h, w), self.core
+        )

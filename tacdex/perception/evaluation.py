@@ -1,0 +1,163 @@
+"""``tacdex eval``: accuracy of the perception estimators on a fresh simulated held-out set.
+
+:func:`evaluate` renders ``n`` random episodes (:mod:`tacdex.perception.scenarios`) with the
+simulator, runs the OpenCV estimator on every frame using only the images, the reference and
+``mm_per_px``, and compares with the simulator's ground truth: line angle and offset
+errors, contact IoU, per-frame slip accuracy over the four states, F1 of partial slip, how
+early partial slip is flagged before gross slip, and per-stage latency.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tacdex.perception.estimator import OpenCVEstimator
+from tacdex.perception.scenarios import EvalCase, sample_cases
+from tacdex.sim.frame import SlipState, TactileFrame
+
+
+def line_errors(
+    est_angle: float, est_offset: float, gt_angle: float, gt_offset: float
+) -> tuple[float, float]:
+    """Angle error (rad, modulo pi) and offset error (m) of a line estimate.
+
+    Lines are undirected: angles compare modulo pi, and when the two angles sit on
+    opposite sides of the +-pi/2 wrap the normal flips, so the offset's sign does too.
+    """
+    d = est_angle - gt_angle
+    wrapped = (d + math.pi / 2) % math.pi - math.pi / 2
+    flip = abs(d - wrapped) > math.pi / 2
+    off = -est_offset if flip else est_offset
+    return abs(wrapped), abs(off - gt_offset)
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two boolean masks (1 when both are empty)."""
+    union = np.count_nonzero(a | b)
+    return 1.0 if union == 0 else np.count_nonzero(a & b) / union
+
+
+@dataclass
+class _Acc:
+    angle: list[float] = field(default_factory=list)
+    offset: list[float] = field(default_factory=list)
+    line_missed: int = 0
+    line_frames: int = 0
+    ious: list[float] = field(default_factory=list)
+    confusion: np.ndarray = field(default_factory=lambda: np.zeros((4, 4), np.int64))
+    leads_ms: list[float] = field(default_factory=list)
+    events: int = 0
+    early: int = 0
+    latency: dict[str, list[float]] = field(default_factory=dict)
+    worst: list[tuple[float, int, int]] = field(default_factory=list)
+
+
+def _episode(acc: _Acc, frames: list[TactileFrame], case_idx: int) -> list[int]:
+    est = OpenCVEstimator()
+    pred: list[int] = []
+    for k, f in enumerate(frames):
+        e = est.estimate(f)  # reads rgb, rgb_ref, mm_per_px, t_s only
+        for name, ms in e.latency_ms.items():
+            acc.latency.setdefault(name, []).append(ms)
+        truth = np.asarray(f.contact_line)
+        if np.all(np.isfinite(truth)):
+            acc.line_frames += 1
+            if e.contact.line is None:
+                acc.line_missed += 1
+            else:
+                da, do = line_errors(
+                    e.contact.line.angle_rad, e.contact.line.offset_m, truth[0], truth[1]
+                )
+                acc.angle.append(math.degrees(da))
+                acc.offset.append(do * 1e3)
+                acc.worst.append((math.degrees(da), case_idx, k))
+        if f.contact_mask is not None and (f.contact_mask.any() or e.contact.contact):
+            acc.ious.append(iou(e.contact.mask, f.contact_mask))
+        pred.append(int(e.slip.state))
+        acc.confusion[int(f.slip_state), int(e.slip.state)] += 1
+    truth_states = np.array([f.slip_state for f in frames])
+    if (truth_states == SlipState.GROSS).any():
+        acc.events += 1
+        onset = int(np.argmax(truth_states == SlipState.GROSS))
+        flagged = [k for k in range(onset) if pred[k] == SlipState.PARTIAL]
+        if flagged:
+            acc.early += 1
+            acc.leads_ms.append((frames[onset].t_s - frames[flagged[0]].t_s) * 1e3)
+    return pred
+
+
+def _stats(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"median": None, "p95": None}
+    a = np.asarray(values)
+    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95))}
+
+
+def _f1(conf: np.ndarray, cls: int) -> float:
+    tp = conf[cls, cls]
+    fp = conf[:, cls].sum() - tp
+    fn = conf[cls, :].sum() - tp
+    return 0.0 if tp == 0 else float(2 * tp / (2 * tp + fp + fn))
+
+
+def render_case(case: EvalCase) -> list[TactileFrame]:
+    """Render one held-out episode with the simulator."""
+    from tacdex.sim.scripted import render_scripted
+
+    return render_scripted(case.scenario, case.sensor, case.options, seed=case.seed)
+
+
+def evaluate(
+    seed: int = 0,
+    n: int = 20,
+    frames: int = 30,
+    approach_frames: int = 6,
+    report: str | Path | None = None,
+) -> dict[str, object]:
+    """Render ``n`` held-out episodes from ``seed``, run the estimators, return the metrics.
+
+    The returned dict holds the ``tacdex eval --json`` fields; ``report`` writes a PNG.
+    """
+    cases = sample_cases(seed, n, frames, approach_frames)
+    acc = _Acc()
+    keep: list[list[TactileFrame]] = []
+    for i, case in enumerate(cases):
+        fr = render_case(case)
+        _episode(acc, fr, i)
+        if report is not None:
+            keep.append(fr)
+    conf = acc.confusion
+    total = int(conf.sum())
+    out: dict[str, object] = {
+        "seed": seed,
+        "episodes": n,
+        "frames": total,
+        "line_angle_err_deg": _stats(acc.angle),
+        "line_offset_err_mm": _stats(acc.offset),
+        "line_frames": acc.line_frames,
+        "line_detection_rate": None
+        if acc.line_frames == 0
+        else 1.0 - acc.line_missed / acc.line_frames,
+        "contact_iou": {"median": float(np.median(acc.ious)) if acc.ious else None},
+        "slip_accuracy": float(np.trace(conf) / total) if total else None,
+        "slip_f1_partial": _f1(conf, int(SlipState.PARTIAL)),
+        "slip_confusion": {
+            "labels": [s.name.lower() for s in SlipState],
+            "rows_truth_cols_estimate": conf.tolist(),
+        },
+        "slip_lead_ms": {
+            "median": float(np.median(acc.leads_ms)) if acc.leads_ms else None,
+            "fraction_detected_before_gross": None if acc.events == 0 else acc.early / acc.events,
+            "events": acc.events,
+        },
+        "latency_ms": {k: {"median": float(np.median(v))} for k, v in acc.latency.items()},
+    }
+    if report is not None:
+        from tacdex.perception.report import write_report
+
+        write_report(report, out, acc.angle, acc.offset, conf, acc.worst, keep)
+    return out

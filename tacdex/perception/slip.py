@@ -1,0 +1,379 @@
+"""Slip state from the marker displacement field: none / stick / partial / gross.
+
+Two tests, over a short window of frames (DESIGN.md §4):
+
+* **Rate test** (does the gel follow the object?): the contact region's rigid motion over
+  the window (centroid shift, and for a line its rotation) predicts how each marker inside
+  the contact should move if it sticks. A marker *follows* when it covers at least
+  ``follow_ratio`` of its predicted motion. All or most markers following is stick, a
+  part of them is partial (incipient) slip, almost none is gross slip: the gel stays
+  behind while the object moves on.
+* **Rigid-fit residual test** (Dong et al., ICRA 2019): fit a 2-D rigid transform to the
+  window's displacement of the markers in the eroded contact (the presumed stick region)
+  and predict every contact marker with it; markers deviating by more than ``residual_px``
+  show a slipping rim. It flags partial slip when the object's motion is too small or
+  unobservable for the rate test (e.g. sliding along a line that leaves the image).
+
+:class:`SlipDetector` keeps the short history a sequence needs; call :meth:`reset`
+between episodes. Without markers (a gel without a marker grid) the state is stick with
+zero confidence whenever there is contact.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tacdex.errors import ConfigError
+from tacdex.perception.contact import ContactEstimate
+from tacdex.perception.markers import MarkerTrack
+from tacdex.sim.frame import SlipState
+
+
+@dataclass(frozen=True)
+class SlipConfig:
+    """Slip-test settings (pixels, frames).
+
+    Attributes:
+        window: frames between the two compared states.
+        max_window: longest window (frames), used while the contact moves slowly.
+        min_motion_px: contact motion over the window below which the object counts as at
+            rest in the image plane.
+        gross_ratio: the gel's motion under this fraction of the contact's motion is gross
+            slip (the gel stays behind the object).
+        stick_fraction: at least this fraction of core markers moving rigidly is stick.
+        residual_px: smallest rigid-fit residual that marks a marker as lagging.
+        follow_tolerance: the lag threshold as a fraction of the gel's motion (px / px).
+        min_residual_markers: lagging markers needed to call partial slip.
+        min_shear_px: the gel must have sheared this much (px) before gross slip.
+        erode_px: erosion (px) of the contact region that gives the presumed stick region.
+        hold_slip: keep a detected slip (as partial) while the contact keeps moving.
+        confirm_frames: a change between stick, partial and gross is reported once the
+            per-frame test has given the new state this many frames in a row (1 reports
+            every change at once; contact made or lost is always reported at once).
+        increment_fraction: partial slip when fewer core markers than this fraction kept up
+            with the fastest ones over the window (0 disables this test).
+        entering_fraction: while sliding, a larger share of fresh gel entering the contact
+            per frame keeps a stick region (partial slip); below it slip is gross.
+        min_markers: fewest contact markers for a confident estimate.
+    """
+
+    window: int = 3
+    max_window: int = 8
+    min_motion_px: float = 1.5
+    gross_ratio: float = 0.35
+    stick_fraction: float = 0.8
+    residual_px: float = 0.4
+    follow_tolerance: float = 0.3
+    min_residual_markers: int = 2
+    min_shear_px: float = 1.0
+    entering_fraction: float = 0.1
+    erode_px: float = 4.0
+    increment_fraction: float = 0.5
+    hold_slip: bool = True
+    min_markers: int = 4
+    confirm_frames: int = 2
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.window, int) and 1 <= self.window <= 30):
+            raise ConfigError("window", self.window, "an integer in [1, 30]")
+        if not (isinstance(self.max_window, int) and self.window <= self.max_window <= 60):
+            raise ConfigError("max_window", self.max_window, f"an integer in [{self.window}, 60]")
+        for name in ("min_motion_px", "residual_px", "min_shear_px", "erode_px"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(name, v, "a finite number >= 0 (px)")
+        for name in ("gross_ratio", "stick_fraction", "follow_tolerance", "entering_fraction"):
+            v = getattr(self, name)
+            if not (0 < v < 1):
+                raise ConfigError(name, v, "a fraction in (0, 1)")
+        for name in ("min_residual_markers", "min_markers", "confirm_frames"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ConfigError(name, v, "an integer >= 1")
+
+
+@dataclass
+class SlipEstimate:
+    """Slip state of one frame with its evidence.
+
+    Attributes:
+        state: the :class:`SlipState`.
+        confidence: in [0, 1]; 0 when the evidence is missing (no markers, first frame).
+        n_contact_markers: markers inside the contact region.
+        follow_fraction: fraction of them following the contact's motion (NaN if untested).
+        contact_motion_px: (du, dv) contact imprint motion over the window.
+        marker_motion_px: (du, dv) median motion of the contact markers over the window.
+        residual_px: largest rigid-fit residual of the contact markers (px).
+        follow_ratio: the stuck markers' motion over the imprint's motion (1 stick, 0 gross).
+        entering_fraction: share of the contact swept anew per frame while sliding.
+        n_residual: contact markers above the residual threshold.
+        flow_mean_px, flow_max_px: mean and largest marker displacement from the reference
+            over the contact markers (px).
+        displacement_px: M x 2 marker displacement field from the reference (px), or None.
+    """
+
+    state: SlipState
+    confidence: float
+    n_contact_markers: int = 0
+    follow_fraction: float = float("nan")
+    contact_motion_px: tuple[float, float] = (0.0, 0.0)
+    marker_motion_px: tuple[float, float] = (0.0, 0.0)
+    residual_px: float = 0.0
+    n_residual: int = 0
+    follow_ratio: float = float("nan")
+    entering_fraction: float = float("nan")
+    flow_mean_px: float = 0.0
+    flow_max_px: float = 0.0
+    displacement_px: np.ndarray | None = field(default=None, repr=False)
+
+    def to_json(self) -> dict[str, object]:
+        """Plain JSON values (the displacement field is summarised, not listed)."""
+        ff = self.follow_fraction
+        return {
+            "state": self.state.name.lower(),
+            "state_id": int(self.state),
+            "confidence": float(self.confidence),
+            "n_contact_markers": int(self.n_contact_markers),
+            "follow_fraction": None if not math.isfinite(ff) else float(ff),
+            "contact_motion_px": [float(v) for v in self.contact_motion_px],
+            "marker_motion_px": [float(v) for v in self.marker_motion_px],
+            "residual_px": float(self.residual_px),
+            "follow_ratio": None
+            if not math.isfinite(self.follow_ratio)
+            else float(self.follow_ratio),
+            "n_residual": int(self.n_residual),
+            "flow_mean_px": float(self.flow_mean_px),
+            "flow_max_px": float(self.flow_max_px),
+        }
+
+
+def fit_rigid_2d(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares 2-D rotation R and translation t with dst ~ src @ R.T + t (Kabsch)."""
+    cs, cd = src.mean(axis=0), dst.mean(axis=0)
+    h = (src - cs).T @ (dst - cd)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    r = vt.T @ np.diag([1.0, d]) @ u.T
+    return r, cd - cs @ r.T
+
+
+def _rot(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
+@dataclass
+class _Snapshot:
+    centroid: np.ndarray
+    angle: float | None
+    markers: np.ndarray | None
+
+
+class SlipDetector:
+    """Per-frame slip state for a sequence (keeps ``window`` frames of history)."""
+
+    def __init__(self, config: SlipConfig | None = None) -> None:
+        self.config = config or SlipConfig()
+        self._hist: deque[_Snapshot] = deque(maxlen=self.config.max_window + 1)
+        self._last = SlipState.NONE
+        self._shown = SlipState.NONE
+        self._pending = SlipState.NONE
+        self._count = 0
+
+    def reset(self) -> None:
+        """Forget the history (a new episode)."""
+        self._hist.clear()
+        self._last = SlipState.NONE
+        self._shown = SlipState.NONE
+        self._pending = SlipState.NONE
+        self._count = 0
+
+    def update(
+        self,
+        contact: ContactEstimate,
+        track: MarkerTrack | None,
+        contact_motion_px: np.ndarray | None = None,
+    ) -> SlipEstimate:
+        """Slip state of the current frame from its contact and tracked markers.
+
+        ``contact_motion_px`` is the image motion (du, dv) of the contact's imprint over the
+        last ``window`` frames (e.g. :func:`~tacdex.perception.contact.contact_motion`);
+        without it the region centroid's shift is used.
+        """
+        est = self._update(contact, track, contact_motion_px)
+        self._last = est.state
+        est.state = self._confirm(est.state)
+        return est
+
+    def _confirm(self, raw: SlipState) -> SlipState:
+        """Hysteresis: report a new state once the raw test has held it ``confirm_frames``
+        frames in a row (flicker between partial and gross, or a one-frame outlier, is not
+        reported); contact made or lost (NONE) is reported at once."""
+        if raw == self._shown or SlipState.NONE in (raw, self._shown):
+            self._shown, self._count = raw, 0
+            return raw
+        self._count = self._count + 1 if raw == self._pending else 1
+        self._pending = raw
+        if self._count >= self.config.confirm_frames:
+            self._shown, self._count = raw, 0
+        return self._shown
+
+    def _update(
+        self,
+        contact: ContactEstimate,
+        track: MarkerTrack | None,
+        contact_motion_px: np.ndarray | None,
+    ) -> SlipEstimate:
+        cfg = self.config
+        disp = None if track is None else track.displacement_px
+        if not contact.contact or contact.centroid_px is None:
+            self._hist.clear()
+            return SlipEstimate(SlipState.NONE, 1.0, displacement_px=disp)
+        angle = contact.line.angle_rad if contact.line is not None else None
+        cur = np.asarray(contact.centroid_px, np.float64)
+        snap = _Snapshot(cur, angle, None if track is None else track.markers_px.astype(np.float64))
+        self._hist.append(snap)
+        if track is None:
+            return SlipEstimate(SlipState.STICK, 0.0)
+        inside = contact.mask_at(track.markers_px)
+        n_in = int(inside.sum())
+        flow = np.linalg.norm(disp[inside], axis=1) if n_in else np.zeros(0)
+        est = SlipEstimate(
+            SlipState.STICK,
+            0.0,
+            n_contact_markers=n_in,
+            flow_mean_px=float(flow.mean()) if n_in else 0.0,
+            flow_max_px=float(flow.max()) if n_in else 0.0,
+            displacement_px=disp,
+        )
+        if len(self._hist) < 2 or n_in < 2:
+            return est
+        # the window: ``window`` frames back, longer (up to ``max_window``) while the
+        # contact has moved too little to tell stick from slip
+        back = min(cfg.window, len(self._hist) - 1)
+        while (
+            back < len(self._hist) - 1
+            and back < cfg.max_window
+            and np.hypot(*(cur - self._hist[-1 - back].centroid)) < cfg.min_motion_px
+        ):
+            back += 1
+        old = self._hist[-1 - back]
+        if old.markers is None or old.markers.shape != snap.markers.shape:
+            return est
+        # presumed stick region: the region eroded past the shaded skirt (a face's flat
+        # interior), else the strongest part of the signal (a narrow edge or tip)
+        core = contact.mask_at(track.markers_px, erode_px=cfg.erode_px) & inside
+        if core.sum() < cfg.min_markers:
+            core = contact.mask_at(track.markers_px, core=True) & inside
+        if core.sum() < 3:
+            core = inside
+        if core.sum() < 3:
+            return est
+        ref = track.ref_px[core].astype(np.float64)
+        p0 = old.markers[core]
+        p1 = snap.markers[core]
+        # Dong et al. against the reference: a rigid fit to the markers that stick (seeded
+        # by the most displaced ones, the presumed stick region), residuals over the core.
+        following, res, gel_shift = _robust_rigid(ref, p1, cfg)
+        est.residual_px = float(res.max())
+        est.n_residual = int((~following).sum())
+        frac = float(following.mean())
+        est.follow_fraction = frac
+        # rate test over the window: does the gel keep up with the imprint?
+        rot = 0.0
+        if angle is not None and old.angle is not None:
+            rot = (angle - old.angle + math.pi / 2) % math.pi - math.pi / 2
+        if contact_motion_px is None:
+            contact_motion = cur - old.centroid
+        else:
+            contact_motion = np.asarray(contact_motion_px, np.float64).reshape(2)
+        pred = (p0 - old.centroid) @ _rot(rot).T + old.centroid + contact_motion - p0
+        est.contact_motion_px = (float(contact_motion[0]), float(contact_motion[1]))
+        delta = p1 - p0
+        med = np.median(delta, axis=0)
+        est.marker_motion_px = (float(med[0]), float(med[1]))
+        obj_motion = float(np.median(np.linalg.norm(pred, axis=1)))
+        speed = np.linalg.norm(delta, axis=1)
+        gel_motion = float(np.median(speed[speed >= np.median(speed)]))
+        # over the window, markers moving much less than the fastest (stuck) ones slip
+        top = float(np.percentile(speed, 90))
+        inc_frac = float(np.mean(speed >= 0.6 * top)) if top > 0 else 1.0
+        ratio = gel_motion / max(obj_motion, 1e-9)
+        est.follow_ratio = ratio
+        quality = min(1.0, len(ref) / cfg.min_markers)
+        if gel_shift < cfg.min_shear_px and obj_motion < cfg.min_motion_px:
+            est.confidence = 0.5 * quality  # nothing has moved yet: stick (or at rest)
+            return est
+        if (
+            obj_motion >= cfg.min_motion_px
+            and ratio < cfg.gross_ratio
+            and gel_shift >= cfg.min_shear_px
+        ):
+            # the gel stays behind: sliding. Fresh gel entering the contact at the leading
+            # edge sticks for a moment; while that share is large a stick region remains.
+            frames = max(back, 1)
+            est.entering_fraction = _entering_fraction(contact, contact_motion / frames)
+            if est.entering_fraction < cfg.entering_fraction:
+                est.state = SlipState.GROSS
+            else:
+                est.state = SlipState.PARTIAL
+            margin = 1.0 - ratio / cfg.gross_ratio
+        elif (frac < cfg.stick_fraction and est.n_residual >= cfg.min_residual_markers) or (
+            top >= cfg.min_motion_px and inc_frac < cfg.increment_fraction
+        ):
+            est.state = SlipState.PARTIAL
+            margin = 1.0 - frac / cfg.stick_fraction
+        elif cfg.hold_slip and self._last >= SlipState.PARTIAL and obj_motion >= cfg.min_motion_px:
+            # slip that has begun persists while the contact keeps moving: the gel does
+            # not re-stick everywhere under a continuing slide
+            est.state = SlipState.PARTIAL
+            margin = 0.0
+        else:
+            margin = (frac - cfg.stick_fraction) / (1.0 - cfg.stick_fraction)
+        est.confidence = float(np.clip(0.5 + 0.5 * margin, 0.0, 1.0) * quality)
+        return est
+
+
+def _entering_fraction(contact: ContactEstimate, velocity_px: np.ndarray) -> float:
+    """Share of the contact core swept anew per frame when the contact moves by
+    ``velocity_px`` (du, dv) per frame: speed x the core's width across the motion / area."""
+    core = contact.core_small if contact.core_small is not None else contact.mask_small
+    ys, xs = np.nonzero(core)
+    speed = float(np.hypot(*velocity_px))
+    if len(ys) < 3 or speed == 0:
+        return 0.0
+    s = contact.scale
+    area = len(ys) * s * s
+    cov = np.cov(np.stack([xs, ys]).astype(np.float64)) * s * s
+    normal = np.array([-velocity_px[1], velocity_px[0]]) / speed
+    width = 4.0 * math.sqrt(max(float(normal @ cov @ normal), 0.0)) + s
+    return speed * width / area
+
+
+def _robust_rigid(
+    src: np.ndarray, dst: np.ndarray, cfg: SlipConfig
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Rigid fit dst ~ src R^T + t to the markers that move together with the most
+    displaced ones; returns (following mask, residuals, median fitted shift px)."""
+    disp = np.linalg.norm(dst - src, axis=1)
+    sel = disp >= np.percentile(disp, 60)
+    if sel.sum() < 3:
+        sel = np.ones(len(src), bool)
+    res = np.zeros(len(src))
+    shift = 0.0
+    for _ in range(3):
+        r, t = fit_rigid_2d(src[sel], dst[sel])
+        fitted = src @ r.T + t
+        res = np.linalg.norm(fitted - dst, axis=1)
+        shift = float(np.median(np.linalg.norm(fitted - src, axis=1)[sel]))
+        tau = max(cfg.residual_px, cfg.follow_tolerance * shift)
+        new_sel = res <= tau
+        if new_sel.sum() < 3 or np.array_equal(new_sel, sel):
+            break
+        sel = new_sel
+    tau = max(cfg.residual_px, cfg.follow_tolerance * shift)
+    return res <= tau, res, shift

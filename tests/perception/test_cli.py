@@ -1,0 +1,139 @@
+"""The perception CLI: estimate (image, sequence), calibrate, eval; flags and JSON fields."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import pytest
+from perc_helpers import box_edge_frame
+
+from tacdex.errors import TacdexError
+from tacdex.perception import cli
+from tacdex.perception.io import write_image
+from tacdex.sim import ImageOptions, ScriptedPress, gelslim3, render_scripted
+
+
+def _run(argv, capsys):
+    parser = argparse.ArgumentParser(prog="tacdex")
+    sub = parser.add_subparsers(dest="command")
+    cli.register(sub)
+    args = parser.parse_args(argv)
+    code = args.func(args)
+    return code, capsys.readouterr().out
+
+
+def test_estimate_image_json(tmp_path, capsys):
+    f = box_edge_frame()
+    write_image(tmp_path / "img.png", f.rgb)
+    write_image(tmp_path / "ref.png", f.rgb_ref)
+    code, out = _run(
+        [
+            "estimate",
+            str(tmp_path / "img.png"),
+            "--reference",
+            str(tmp_path / "ref.png"),
+            "--mm-per-px",
+            "0.106",
+            "--json",
+        ],
+        capsys,
+    )
+    d = json.loads(out)
+    assert code == 0 and d["contact"] is True and d["type"] == "line"
+    assert set(d["line"]) == {"angle_deg", "offset_mm", "length_mm"}
+    assert set(d["ellipse"]) == {"center_px", "axes_px", "angle_deg"}
+    assert abs(d["line"]["angle_deg"] - 28.6479) < 0.5
+    assert len(d["centroid_px"]) == 2 and d["area_mm2"] > 0
+
+
+def test_estimate_sequence_and_calibration(tmp_path, capsys):
+    sc = ScriptedPress(
+        "sphere",
+        (20.0,),
+        (0.0, 0.0, 0.0),
+        press_m=0.8e-3,
+        slide_m=(0.003, 0.0),
+        frames=6,
+        approach_frames=2,
+    )
+    frames = render_scripted(sc, gelslim3(), ImageOptions(), seed=0)
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    for i, f in enumerate(frames):
+        write_image(seq / f"{i:03d}.png", f.rgb)
+    write_image(tmp_path / "ref.png", frames[0].rgb_ref)
+    code, out = _run(
+        [
+            "calibrate",
+            str(tmp_path / "ref.png"),
+            "--pitch-mm",
+            "1.6",
+            "--json",
+            "--out",
+            str(tmp_path / "cal.json"),
+        ],
+        capsys,
+    )
+    cal = json.loads(out)
+    assert code == 0 and cal["markers"] > 500 and len(cal["grid"]) == 2
+    assert abs(cal["mm_per_px"] - 0.106) < 0.001 and len(cal["homography"]) == 3
+    code, out = _run(
+        [
+            "estimate",
+            "--sequence",
+            str(seq),
+            "--reference",
+            str(tmp_path / "ref.png"),
+            "--calibration",
+            str(tmp_path / "cal.json"),
+            "--json",
+        ],
+        capsys,
+    )
+    rows = [json.loads(line) for line in out.splitlines()]
+    assert code == 0 and len(rows) == len(frames)
+    assert rows[-1]["contact"] and rows[-1]["slip"] in {"stick", "partial", "gross"}
+    assert rows[-1]["flow"]["found"] > 500
+
+
+def test_estimate_bad_input(tmp_path, capsys):
+    (tmp_path / "x.png").write_bytes(b"garbage")
+    with pytest.raises(TacdexError, match="cannot decode"):
+        _run(["estimate", str(tmp_path / "x.png"), "--reference", str(tmp_path / "x.png")], capsys)
+    with pytest.raises(TacdexError, match="exactly one"):
+        _run(["estimate", "--reference", str(tmp_path / "x.png")], capsys)
+
+
+def test_eval_json(capsys, tmp_path):
+    code, out = _run(
+        [
+            "eval",
+            "--seed",
+            "5",
+            "--n",
+            "2",
+            "--frames",
+            "8",
+            "--json",
+            "--report",
+            str(tmp_path / "r.png"),
+        ],
+        capsys,
+    )
+    d = json.loads(out)
+    assert code == 0
+    for key in (
+        "line_angle_err_deg",
+        "line_offset_err_mm",
+        "contact_iou",
+        "slip_accuracy",
+        "slip_f1_partial",
+        "slip_lead_ms",
+        "latency_ms",
+    ):
+        assert key in d
+    assert set(d["line_angle_err_deg"]) == {"median", "p95"}
+    assert "fraction_detected_before_gross" in d["slip_lead_ms"]
+    assert set(d["latency_ms"]) == {"markers", "contact", "slip"}
+    assert (tmp_path / "r.png").stat().st_size > 1000
