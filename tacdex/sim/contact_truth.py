@@ -76,9 +76,10 @@ def contact_line(
         return nan
     d = contact_xy_m - contact_xy_m.mean(axis=0)
     sxx, syy, sxy = float(d[:, 0] @ d[:, 0]), float(d[:, 1] @ d[:, 1]), float(d[:, 0] @ d[:, 1])
-    ev = np.linalg.eigvalsh(np.array([[sxx, sxy], [sxy, syy]]) / len(d))
-    aspect = math.inf if ev[0] <= 0 else math.sqrt(ev[1] / ev[0])
-    if ev[1] <= 0 or aspect < LINE_ASPECT:
+    # Principal variances of the contact region (2 x 2 eigenvalues in closed form).
+    mid, rad = 0.5 * (sxx + syy), math.hypot(0.5 * (sxx - syy), sxy)
+    lo, hi = mid - rad, mid + rad
+    if hi <= 0 or (lo > 0 and math.sqrt(hi / lo) < LINE_ASPECT):
         return nan
     p0, d = line
     theta = wrap_line_angle(math.atan2(d[1], d[0]))

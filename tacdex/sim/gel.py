@@ -55,11 +55,6 @@ def indentation(penetration_m: np.ndarray, sigma_px: float) -> tuple[np.ndarray,
     return depth, contact
 
 
-def pressure(penetration_m: np.ndarray, contact: np.ndarray, k_n: float) -> np.ndarray:
-    """Contact pressure (Pa): k_n * penetration inside the contact, 0 elsewhere."""
-    return np.where(contact, penetration_m * np.float32(k_n), np.float32(0.0))
-
-
 def spread(
     ux: np.ndarray, uy: np.ndarray, mask: np.ndarray, sigma_px: float, floor: float = 0.5
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -67,13 +62,12 @@ def spread(
 
     Inside ``mask`` the field is kept as is; outside it is G*u / max(G*mask, floor): the
     kernel's normalised extrapolation, fading as the mask's influence does. Returns the
-    spread (fx, fy), same shapes (float32).
+    spread (fx, fy), same shapes (float32). The three channels are blurred in one pass.
     """
-    inv = 1.0 / np.maximum(gaussian(mask.astype(np.float32), sigma_px), np.float32(floor))
-    fx = gaussian(ux, sigma_px)
-    fx *= inv
-    fy = gaussian(uy, sigma_px)
-    fy *= inv
+    blurred = gaussian(cv2.merge([ux, uy, mask.astype(np.float32)]), sigma_px)
+    inv = 1.0 / np.maximum(blurred[..., 2], np.float32(floor))
+    fx = blurred[..., 0] * inv
+    fy = blurred[..., 1] * inv
     np.copyto(fx, ux, where=mask)
     np.copyto(fy, uy, where=mask)
     return fx, fy
