@@ -1,0 +1,135 @@
+"""CNN vs OpenCV estimators on fresh held-out episodes: accuracy, hard images, latency.
+
+    python benchmarks/bench_cnn.py --seed 1000 --n 20
+
+Renders ``n`` held-out episodes (:func:`tacdex.perception.scenarios.sample_cases`, the
+``tacdex eval`` scenarios), runs both estimator families on every frame (images, reference
+and scale only), once as rendered and once under the ``--hard`` corruption
+(:func:`tacdex.perception.cnn.augment.harden_frames`: strong noise, uneven light, blur,
+JPEG, 15 % of the markers painted out in every frame), and prints one JSON object: line
+angle / offset errors, slip accuracy, the fraction of gross-slip events flagged as partial
+slip first, per-frame latency at batch 1 on one thread, and batched contact throughput;
+ratios are CNN / OpenCV.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+import torch
+
+from tacdex.perception.cnn.augment import harden_frames
+from tacdex.perception.cnn.estimator import CNNEstimator
+from tacdex.perception.estimator import OpenCVEstimator
+from tacdex.perception.evaluation import line_errors, render_case
+from tacdex.perception.scenarios import sample_cases
+from tacdex.sim.frame import SlipState, TactileFrame
+
+
+def run(estimator, episodes: list[list[TactileFrame]]) -> dict[str, object]:
+    """Accuracy figures of one estimator over rendered episodes."""
+    ang, off, lat, stages = [], [], [], {}
+    conf = np.zeros((4, 4), np.int64)
+    events = early = missed = line_frames = 0
+    for frames in episodes:
+        estimator.reset()
+        pred = []
+        for f in frames:
+            t0 = time.perf_counter()
+            e = estimator.estimate(f)
+            lat.append((time.perf_counter() - t0) * 1e3)
+            for k, v in e.latency_ms.items():
+                stages.setdefault(k, []).append(v)
+            truth = np.asarray(f.contact_line)
+            if np.all(np.isfinite(truth)):
+                line_frames += 1
+                if e.contact.line is None:
+                    missed += 1
+                else:
+                    da, do = line_errors(
+                        e.contact.line.angle_rad, e.contact.line.offset_m, truth[0], truth[1]
+                    )
+                    ang.append(math.degrees(da))
+                    off.append(do * 1e3)
+            pred.append(int(e.slip.state))
+            conf[int(f.slip_state), int(e.slip.state)] += 1
+        states = np.array([f.slip_state for f in frames])
+        if (states == SlipState.GROSS).any():
+            events += 1
+            onset = int(np.argmax(states == SlipState.GROSS))
+            early += any(p == SlipState.PARTIAL for p in pred[:onset])
+
+    def stats(v: list[float]) -> dict[str, float | None]:
+        return {
+            "median": float(np.median(v)) if v else None,
+            "p95": float(np.percentile(v, 95)) if v else None,
+        }
+
+    return {
+        "line_angle_err_deg": stats(ang),
+        "line_offset_err_mm": stats(off),
+        "line_detection_rate": None if not line_frames else 1 - missed / line_frames,
+        "slip_accuracy": float(np.trace(conf) / conf.sum()),
+        "partial_before_gross": None if not events else early / events,
+        "gross_events": events,
+        "slip_confusion_rows_truth": conf.tolist(),
+        "latency_ms_median": float(np.median(lat)),
+        "latency_ms_median_by_stage": {k: float(np.median(v)) for k, v in stages.items()},
+    }
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b in (None, 0) else a / b
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--n", type=int, default=20)
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    cases = sample_cases(args.seed, args.n)
+    normal = [render_case(c) for c in cases]
+    hard = []
+    for i, (c, frames) in enumerate(zip(cases, normal, strict=True)):
+        radius_px = c.sensor.marker_radius_mm / frames[0].mm_per_px
+        hard.append(harden_frames(frames, radius_px, np.random.default_rng([args.seed, i, 99])))
+    out: dict[str, object] = {
+        "seed": args.seed,
+        "episodes": args.n,
+        "frames": sum(map(len, normal)),
+    }
+    cnn = CNNEstimator()
+    for name, eps in (("normal", normal), ("hard", hard)):
+        res = {"opencv": run(OpenCVEstimator(), eps), "cnn": run(cnn, eps)}
+        o, c = res["opencv"], res["cnn"]
+        res["ratio_cnn_over_opencv"] = {
+            "angle_median": _ratio(
+                c["line_angle_err_deg"]["median"], o["line_angle_err_deg"]["median"]
+            ),
+            "offset_median": _ratio(
+                c["line_offset_err_mm"]["median"], o["line_offset_err_mm"]["median"]
+            ),
+            "slip_accuracy": _ratio(c["slip_accuracy"], o["slip_accuracy"]),
+            "latency": _ratio(c["latency_ms_median"], o["latency_ms_median"]),
+        }
+        out[name] = res
+    # batched contact throughput (the dataset-processing path), one thread
+    frames = [f.rgb for eps in normal[:4] for f in eps]
+    ref, mm = normal[0][0].rgb_ref, normal[0][0].mm_per_px
+    cnn.estimate_contacts(frames[:8], ref, mm)
+    t0 = time.perf_counter()
+    cnn.estimate_contacts(frames, ref, mm)
+    out["cnn_batched_contact_frames_per_s"] = len(frames) / (time.perf_counter() - t0)
+    json.dump(out, sys.stdout, indent=1)
+    print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,28 @@
+"""tacdex.perception.cnn: learned contact and slip estimators (small torch convnets).
+
+- :func:`load_estimator` (``"opencv"`` or ``"cnn"``) gives an estimator of either family,
+  the one call behind ``--estimator``;
+- :class:`~tacdex.perception.cnn.estimator.CNNEstimator` runs the shipped weights
+  (``weights/contact.pt``, ``weights/slip.pt``, produced by
+  ``benchmarks/train_shipped_cnn.sh``);
+- ``tacdex train contact|slip`` (:mod:`tacdex.perception.cnn.train`) trains new ones.
+
+torch is imported only when one of these is used.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def load_estimator(name: str) -> Any:
+    """A fresh estimator of family ``name``: ``"opencv"`` or ``"cnn"`` (shipped weights).
+
+    Raises :class:`tacdex.errors.ConfigError` for another name.
+    """
+    from tacdex.perception.cnn.estimator import load_estimator as _load
+
+    return _load(name)
+
+
+__all__ = ["load_estimator"]

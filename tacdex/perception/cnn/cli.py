@@ -1,0 +1,112 @@
+"""``tacdex train contact|slip``: train a CNN estimator on a generated dataset.
+
+Example (the shipped weights, see ``benchmarks/train_shipped_cnn.sh``)::
+
+    tacdex dataset generate --out data/cnn --episodes 320 --frames 24 --seed 7001
+    tacdex train contact --data data/cnn --epochs 14 --out contact.pt --seed 0
+
+Runs unchanged under ``torchrun --nproc_per_node 2 -m tacdex.cli train ...`` (DDP, gloo).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
+    return value
+
+
+def _nonnegative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
+    return value
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``train`` command."""
+    p = sub.add_parser(
+        "train",
+        help="train the contact or slip CNN on a generated dataset",
+        description="Train a CNN estimator (tacdex.perception.cnn) on a `tacdex dataset "
+        "generate` folder, with domain randomisation, a validation split and early stopping. "
+        "Writes MODEL.pt plus MODEL.pt.report.json (metrics) and MODEL.pt.report.png (loss "
+        "curves). Deterministic for a seed on the CPU; runs under torchrun (DDP, gloo).",
+    )
+    p.add_argument("kind", choices=("contact", "slip"), help="which model")
+    p.add_argument("--data", required=True, help="dataset folder (tacdex dataset generate)")
+    p.add_argument("--epochs", type=_positive, default=20, help="largest number of epochs")
+    p.add_argument("--out", default=None, help="checkpoint file (default: <kind>.pt)")
+    p.add_argument("--seed", type=_nonnegative, default=0, help="seed (split, init, augmentation)")
+    p.add_argument("--patience", type=_positive, default=4, help="early-stopping patience (epochs)")
+    p.add_argument("--batch-episodes", type=_positive, default=8, help="episodes per step")
+    p.add_argument(
+        "--frames-per-episode",
+        type=_positive,
+        default=8,
+        help="frames (contact) or clips (slip) drawn per episode and epoch",
+    )
+    p.add_argument("--lr", type=float, default=3e-3, help="peak learning rate")
+    p.add_argument("--threads", type=_positive, default=1, help="torch CPU threads per process")
+    p.add_argument("--max-episodes", type=_nonnegative, default=0, help="use at most N episodes")
+    p.add_argument("--no-augment", action="store_true", help="train on the images as rendered")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or epoch lines")
+    p.add_argument("--json", action="store_true", help="print the training report as JSON")
+    p.set_defaults(func=run_train)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Run ``tacdex train``."""
+    from tacdex.errors import InputError
+    from tacdex.perception.cnn.augment import AugmentConfig
+    from tacdex.perception.cnn.train import TrainConfig, report_paths, train_model
+
+    data = Path(args.data)
+    if not data.is_dir():
+        raise InputError(f"--data must be a dataset folder, got {data}")
+    config = TrainConfig(
+        kind=args.kind,
+        epochs=args.epochs,
+        seed=args.seed,
+        batch_episodes=args.batch_episodes,
+        frames_per_episode=args.frames_per_episode,
+        lr=args.lr,
+        patience=args.patience,
+        threads=args.threads,
+        augment=None if args.no_augment else AugmentConfig(),
+        max_episodes=args.max_episodes,
+    )
+    out = Path(args.out or f"{args.kind}.pt")
+    report = train_model(config, data, out, progress=not args.quiet)
+    if args.json:
+        print(json.dumps({k: v for k, v in report.items() if k != "history"}, indent=1))
+    elif not args.quiet:
+        j, png = report_paths(out)
+        print(f"wrote {out}, {j}, {png}", file=sys.stderr)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (``python -m tacdex.perception.cnn.cli train ...``, torchrun)."""
+    from tacdex.errors import TacdexError
+
+    parser = argparse.ArgumentParser(prog="tacdex")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except TacdexError as exc:
+        print(f"tacdex {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,140 @@
+"""CNN estimator with the shipped weights: interface, offline loading, equivariance, accuracy."""
+
+from __future__ import annotations
+
+import math
+import socket
+
+import numpy as np
+import pytest
+
+from tacdex.errors import ConfigError, InputError
+from tacdex.perception.cnn import load_estimator
+from tacdex.perception.cnn.checkpoint import read_metadata
+from tacdex.perception.cnn.estimator import SHIPPED, CNNEstimator
+from tacdex.perception.estimator import Estimate, OpenCVEstimator
+from tacdex.sim.frame import SlipState
+
+
+@pytest.fixture(scope="module")
+def cnn(request):
+    mp = pytest.MonkeyPatch()
+
+    def no_network(*args, **kwargs):
+        raise AssertionError("the CNN estimator tried to open a network connection")
+
+    mp.setattr(socket.socket, "connect", no_network)
+    mp.setattr(socket, "create_connection", no_network)
+    try:
+        est = CNNEstimator()  # the shipped weights, loaded with the network cut off
+    finally:
+        mp.undo()
+    return est
+
+
+def test_shipped_weights_are_small_plain_checkpoints():
+    for kind, path in SHIPPED.items():
+        assert path.is_file() and path.stat().st_size <= 5 * 1024 * 1024
+        meta = read_metadata(path)
+        assert meta["kind"] == kind and meta["training"]["epochs_run"] >= 1
+
+
+def test_load_estimator_by_name():
+    assert isinstance(load_estimator("opencv"), OpenCVEstimator)
+    assert isinstance(load_estimator("cnn"), CNNEstimator)
+    with pytest.raises(ConfigError, match="estimator"):
+        load_estimator("resnet")
+
+
+def test_estimate_interface_and_truth(cnn, box_edge_slide):
+    _, frames = box_edge_slide
+    cnn.reset()
+    estimates = [cnn.estimate(f) for f in frames[:8]]
+    e = estimates[-1]
+    assert isinstance(e, Estimate)
+    out = e.to_json()
+    assert out["contact"] is True and out["type"] == "line"
+    assert e.contact.mask.shape == frames[0].shape and e.contact.mask.dtype == bool
+    truth = frames[7].contact_line
+    da = (e.contact.line.angle_rad - truth[0] + math.pi / 2) % math.pi - math.pi / 2
+    assert abs(math.degrees(da)) < 3.0
+    assert abs(e.contact.line.offset_m - truth[1]) < 0.5e-3
+    assert e.contact.line.angle_std_rad > 0 and e.contact.line.offset_std_m > 0
+    assert all(
+        x.slip.state in (SlipState.STICK, SlipState.PARTIAL, SlipState.GROSS) for x in estimates
+    )
+    assert set(e.latency_ms) == {"markers", "contact", "slip"}
+    # batched contact path agrees with the per-frame one
+    batch = cnn.estimate_contacts(
+        [f.rgb for f in frames[:8]], frames[0].rgb_ref, frames[0].mm_per_px
+    )
+    assert abs(batch[-1].line.angle_rad - e.contact.line.angle_rad) < 1e-4
+
+
+@pytest.mark.parametrize("refine", [False, True])
+def test_rotating_the_image_rotates_the_line(cnn, box_edge_slide, refine):
+    _, frames = box_edge_slide
+    f = frames[15]
+    if not refine:  # the network's own line, without the image refinement
+        cnn = CNNEstimator(refine=False)
+    cnn.reset()
+    a0 = cnn.estimate(f).contact.line
+    for k in (1, 2, 3):
+        cnn.reset()
+        rot = cnn.estimate_images(
+            np.rot90(f.rgb, k).copy(), np.rot90(f.rgb_ref, k).copy(), f.mm_per_px
+        )
+        assert rot.contact.line is not None
+        # np.rot90 by k maps sensor (x, y) -> (y, -x) k times: the line turns by -k * 90 deg
+        expected = (a0.angle_rad - k * math.pi / 2 + math.pi / 2) % math.pi - math.pi / 2
+        da = (rot.contact.line.angle_rad - expected + math.pi / 2) % math.pi - math.pi / 2
+        assert abs(math.degrees(da)) < 3.0
+        if refine:  # the distance of the line from the centre is kept
+            assert abs(abs(rot.contact.line.offset_m) - abs(a0.offset_m)) < 0.4e-3
+
+
+def test_bad_input_to_the_estimator(cnn, box_edge_slide):
+    _, frames = box_edge_slide
+    f = frames[0]
+    with pytest.raises(InputError, match="non-finite"):
+        cnn.estimate_images(np.full(f.rgb.shape, np.nan), f.rgb_ref, f.mm_per_px)
+    with pytest.raises(InputError, match="same sensor"):
+        cnn.estimate_images(f.rgb[:200], f.rgb_ref, f.mm_per_px)
+    with pytest.raises(InputError, match=r"\(H, W, 3\)"):
+        cnn.estimate_images(f.rgb[:, :, :2], f.rgb_ref[:, :, :2], f.mm_per_px)
+    with pytest.raises(InputError, match="mm_per_px"):
+        cnn.estimate_images(f.rgb, f.rgb_ref, float("nan"))
+    with pytest.raises(InputError, match=r"expected a .contact. model"):
+        CNNEstimator(contact_path=SHIPPED["slip"])
+
+
+@pytest.mark.slow
+def test_shipped_weights_meet_the_goals_on_fresh_held_out_episodes(cnn):
+    """The issue's goals on held-out seeds (the eval scenarios), default resolution."""
+    from tacdex.perception.evaluation import line_errors, render_case
+    from tacdex.perception.scenarios import sample_cases
+
+    ang, off, correct, total, events, early = [], [], 0, 0, 0, 0
+    for case in sample_cases(seed=90210, n=12):
+        frames = render_case(case)
+        cnn.reset()
+        pred = []
+        for f in frames:
+            e = cnn.estimate(f)
+            t = f.contact_line
+            if np.all(np.isfinite(t)) and e.contact.line is not None:
+                da, do = line_errors(e.contact.line.angle_rad, e.contact.line.offset_m, t[0], t[1])
+                ang.append(math.degrees(da))
+                off.append(do * 1e3)
+            pred.append(int(e.slip.state))
+            correct += int(e.slip.state) == int(f.slip_state)
+            total += 1
+        states = np.array([f.slip_state for f in frames])
+        if (states == SlipState.GROSS).any():
+            events += 1
+            onset = int(np.argmax(states == SlipState.GROSS))
+            early += any(p == SlipState.PARTIAL for p in pred[:onset])
+    assert np.median(ang) <= 0.5 and np.percentile(ang, 95) <= 2.0
+    assert np.median(off) <= 0.1 and np.percentile(off, 95) <= 0.4
+    assert correct / total >= 0.97
+    assert events == 0 or early / events >= 0.95

@@ -1,0 +1,142 @@
+"""CNN preprocessing: shapes and dtypes, label geometry under rotation, augmentation, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tacdex.errors import ConfigError, InputError
+from tacdex.perception.cnn.augment import AugmentConfig, draw_augment
+from tacdex.perception.cnn.data import contact_targets, rotate_slip_tensor, rotate_targets
+from tacdex.perception.cnn.preprocess import (
+    CLIP,
+    CONTACT_CHANNELS,
+    CONTACT_SIZE,
+    SLIP_CHANNELS,
+    SLIP_SIZE,
+    canvas_to_m,
+    contact_input,
+    decode_line,
+    line_labels,
+    marker_field,
+    slip_frame_features,
+    slip_input,
+)
+
+
+def _line_through(p: np.ndarray, q: np.ndarray, shape: tuple[int, int], m_per_px: float):
+    """(angle, offset) of the line through pixel points p, q (u, v) by the frame contract."""
+    H, W = shape
+    c = np.array([(W - 1) / 2, (H - 1) / 2])
+    a_xy, b_xy = (p - c) * m_per_px, (q - c) * m_per_px
+    d = b_xy - a_xy
+    ang = (math.atan2(d[1], d[0]) + math.pi / 2) % math.pi - math.pi / 2
+    n = np.array([-math.sin(ang), math.cos(ang)])
+    return ang, float(n @ a_xy)
+
+
+@pytest.mark.parametrize("shape", [(320, 427), (240, 320), (427, 320), (61, 93)])
+def test_contact_input_shape_dtype_any_resolution(shape):
+    rng = np.random.default_rng(0)
+    ref = rng.integers(0, 255, (*shape, 3), dtype=np.uint8)
+    x = contact_input(ref, ref)
+    assert x.shape == (CONTACT_CHANNELS, CONTACT_SIZE, CONTACT_SIZE)
+    assert x.dtype == np.float32
+    # identical images: zero difference everywhere, the validity channel covers the image
+    assert np.abs(x[:3]).max() == 0.0
+    scale = CONTACT_SIZE / max(shape)
+    assert abs(x[3].sum() - shape[0] * shape[1] * scale**2) / x[3].sum() < 0.05
+
+
+def test_rot90_labels_match_geometry():
+    shape, m_per_px = (320, 427), 1e-4
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        p, q = rng.uniform([20, 20], [400, 300], (2, 2))
+        ang, off = _line_through(p, q, shape, m_per_px)
+        lab = line_labels(np.array([ang, off, 0.01]), shape, m_per_px * 1e3, CONTACT_SIZE)
+        a0, o0 = decode_line(*lab[:4])
+        assert (
+            abs(a0 - ang) < 1e-6
+            and abs(float(canvas_to_m(o0, shape, CONTACT_SIZE, 0.1)) - off) < 1e-9
+        )
+        for k in (1, 2, 3):
+            # np.rot90(img, k): new[i, j] = old[j, W-1-i] per quarter turn, so old pixel
+            # (u, v) lands at (v, W-1-u)
+            pk, qk, sh = p.copy(), q.copy(), shape
+            for _ in range(k):
+                pk, qk = np.array([pk[1], sh[1] - 1 - pk[0]]), np.array([qk[1], sh[1] - 1 - qk[0]])
+                sh = (sh[1], sh[0])
+            ang_k, off_k = _line_through(pk, qk, sh, m_per_px)
+            rot = rotate_targets(np.concatenate([lab, np.zeros(3, np.float32)]), k)[:5]
+            a_r, o_r = decode_line(*rot[:4])
+            da = (a_r - ang_k + math.pi / 2) % math.pi - math.pi / 2
+            assert abs(da) < 1e-5
+            # offsets compare along the same normal (they flip with the angle's wrap)
+            sign = 1.0 if abs(a_r - ang_k) < math.pi / 2 else -1.0
+            got = sign * float(canvas_to_m(o_r, sh, CONTACT_SIZE, 0.1))
+            assert abs(got - off_k) < 1e-8
+
+
+def test_contact_targets_from_ground_truth(box_edge_slide):
+    _, frames = box_edge_slide
+    from tacdex.sim import stack_frames
+
+    ep = stack_frames(frames)
+    t = contact_targets(ep, 20)
+    assert t["present"] == 1.0 and t["type"] == 2  # a box edge is a line contact
+    a, off = decode_line(*t["reg"][:4])
+    truth = frames[20].contact_line
+    assert abs(a - truth[0]) < 1e-6
+    assert (
+        abs(
+            float(canvas_to_m(off, frames[20].shape, CONTACT_SIZE, frames[20].mm_per_px)) - truth[1]
+        )
+        < 1e-9
+    )
+
+
+def test_slip_input_and_rotation_of_flow(box_edge_slide):
+    _, frames = box_edge_slide
+    f = frames[30]
+    feats = slip_frame_features(f.rgb, f.rgb_ref, f.markers_px, f.markers_ref_px)
+    assert feats.shape == (4, SLIP_SIZE, SLIP_SIZE) and feats.dtype == np.float32
+    x = slip_input([feats] * (CLIP - 1))  # short history is padded
+    assert x.shape == (SLIP_CHANNELS, SLIP_SIZE, SLIP_SIZE) and x.dtype == np.float32
+    # the box slides +x (along +u): the field's mean u-displacement is positive
+    field, weight = marker_field(f.markers_px, f.markers_ref_px, f.shape)
+    assert (field[0] * weight).sum() > 0 and abs((field[1] * weight).sum()) < (
+        field[0] * weight
+    ).sum()
+    # a quarter turn of the tensor maps the +u displacement to -v (sensor (x, y) -> (y, -x))
+    r = rotate_slip_tensor(x[None], 1)[0]
+    assert (r[1] * np.rot90(x[9])).sum() < 0
+    assert abs((r[0] * np.rot90(x[9])).sum()) < abs((r[1] * np.rot90(x[9])).sum())
+
+
+def test_augment_is_seeded_and_bounded(box_edge_slide):
+    _, frames = box_edge_slide
+    img = frames[10].rgb
+    a = draw_augment(np.random.default_rng(5)).apply(img)
+    b = draw_augment(np.random.default_rng(5)).apply(img)
+    c = draw_augment(np.random.default_rng(6)).apply(img)
+    assert a.dtype == np.uint8 and a.shape == img.shape
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    with pytest.raises(ConfigError, match="jpeg_quality_min"):
+        AugmentConfig(jpeg_quality_min=0)
+
+
+def test_bad_images_raise_clear_errors():
+    ref = np.zeros((64, 64, 3), np.uint8)
+    with pytest.raises(InputError, match="non-finite"):
+        contact_input(np.full((64, 64, 3), np.nan, np.float32), ref)
+    with pytest.raises(InputError, match=r"\(H, W, 3\)"):
+        contact_input(np.zeros((64, 64, 4), np.uint8), np.zeros((64, 64, 4), np.uint8))
+    with pytest.raises(InputError, match="same sensor"):
+        contact_input(np.zeros((64, 80, 3), np.uint8), ref)
+    with pytest.raises(InputError, match="too small"):
+        contact_input(np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8, 3), np.uint8))
+    with pytest.raises(InputError, match="matching"):
+        marker_field(np.zeros((5, 2)), np.zeros((6, 2)), (64, 64))

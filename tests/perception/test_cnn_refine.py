@@ -1,0 +1,47 @@
+"""Line refinement: a perturbed line is pulled back to the simulator's true line."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tacdex.errors import ConfigError
+from tacdex.perception.cnn.refine import LineRefiner, RefineConfig
+from tacdex.perception.contact import LineEstimate
+from tacdex.perception.evaluation import line_errors
+
+
+def test_refiner_recovers_the_true_line(box_edge_slide):
+    _, frames = box_edge_slide
+    rng = np.random.default_rng(11)
+    refiner = LineRefiner()
+    before, after = [], []
+    for f in frames[5::5]:
+        t = f.contact_line
+        guess = LineEstimate(
+            t[0] + math.radians(rng.choice([-1, 1]) * 2.0),
+            t[1] + rng.choice([-1, 1]) * 0.4e-3,
+            t[2],
+            math.radians(2.0),
+            0.4e-3,
+        )
+        got = refiner.refine(f.rgb, f.rgb_ref, f.mm_per_px, guess, 1.5e-3)
+        before.append(line_errors(guess.angle_rad, guess.offset_m, t[0], t[1]))
+        after.append(line_errors(got.angle_rad, got.offset_m, t[0], t[1]))
+    a = np.degrees(np.array(after)[:, 0])
+    o = np.array(after)[:, 1] * 1e3
+    assert np.median(a) < 0.5 and a.max() < 1.0
+    assert np.median(o) < 0.1 and o.max() < 0.2
+    assert np.all(np.array(after)[:, 0] < np.array(before)[:, 0])
+
+
+def test_refiner_keeps_the_line_without_signal(box_edge_slide):
+    _, frames = box_edge_slide
+    f = frames[0]
+    guess = LineEstimate(0.3, 1e-3, 0.02, 0.01, 1e-4)
+    same = LineRefiner().refine(f.rgb_ref, f.rgb_ref, f.mm_per_px, guess, 1e-3)
+    assert same is guess
+    with pytest.raises(ConfigError, match="iterations"):
+        RefineConfig(iterations=0)

@@ -1,0 +1,179 @@
+"""CNN training: a tiny run reduces the loss, is deterministic, writes its report; CLI; torchrun."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from tacdex.datasets.config import GeneratorConfig
+from tacdex.datasets.generate import generate_dataset
+from tacdex.errors import ConfigError, DatasetError
+from tacdex.perception.cnn.checkpoint import load_checkpoint
+from tacdex.perception.cnn.cli import register
+from tacdex.perception.cnn.train import TrainConfig, report_paths, split_episodes, train_model
+
+TINY = GeneratorConfig(
+    seed=3,
+    episodes=5,
+    episodes_per_shard=5,
+    frames_per_episode=6,
+    sensor="gelsight_mini",
+    image_scale=0.5,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cnn") / "data"
+    generate_dataset(root, TINY, workers=1, progress=False)
+    return root
+
+
+def _config(kind: str, **kw) -> TrainConfig:
+    base = dict(
+        kind=kind,
+        epochs=8,
+        seed=1,
+        batch_episodes=1,
+        frames_per_episode=6,
+        lr=1e-3,
+        val_fraction=0.2,
+        patience=8,
+        augment=None,
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.mark.parametrize("kind", ["contact", "slip"])
+def test_tiny_training_reduces_loss(tiny_dataset, tmp_path, kind):
+    out = tmp_path / f"{kind}.pt"
+    report = train_model(_config(kind), tiny_dataset, out, progress=False)
+    losses = [h["train_loss"] for h in report["history"]]
+    assert len(losses) == 8
+    assert losses[-1] < 0.6 * losses[0], losses
+    json_path, png_path = report_paths(out)
+    saved = json.loads(json_path.read_text())
+    assert saved["best_epoch"] == report["best_epoch"] and png_path.stat().st_size > 1000
+    _, meta = load_checkpoint(out, kind)
+    assert meta["training"]["seed"] == 1
+
+
+def test_training_is_deterministic(tiny_dataset, tmp_path):
+    from tacdex.perception.cnn.augment import AugmentConfig
+
+    cfg = _config("slip", epochs=2, augment=AugmentConfig())
+    train_model(cfg, tiny_dataset, tmp_path / "a.pt", progress=False)
+    train_model(cfg, tiny_dataset, tmp_path / "b.pt", progress=False)
+    a = torch.load(tmp_path / "a.pt", weights_only=True)["tensors"]
+    b = torch.load(tmp_path / "b.pt", weights_only=True)["tensors"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    train_model(
+        _config("slip", epochs=2, seed=2, augment=AugmentConfig()),
+        tiny_dataset,
+        tmp_path / "c.pt",
+        progress=False,
+    )
+    c = torch.load(tmp_path / "c.pt", weights_only=True)["tensors"]
+    assert not all(torch.equal(a[k], c[k]) for k in a)
+
+
+def test_augmented_training_runs(tiny_dataset, tmp_path):
+    from tacdex.perception.cnn.augment import AugmentConfig
+
+    report = train_model(
+        _config("contact", epochs=1, augment=AugmentConfig()),
+        tiny_dataset,
+        tmp_path / "c.pt",
+        progress=False,
+    )
+    assert np.isfinite(report["history"][0]["train_loss"])
+
+
+def test_train_cli(tiny_dataset, tmp_path, capsys):
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command"))
+    out = tmp_path / "cli.pt"
+    args = parser.parse_args(
+        [
+            "train",
+            "slip",
+            "--data",
+            str(tiny_dataset),
+            "--epochs",
+            "1",
+            "--out",
+            str(out),
+            "--seed",
+            "2",
+            "--quiet",
+            "--json",
+        ]
+    )
+    assert args.func(args) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["kind"] == "slip" and printed["epochs_run"] == 1 and out.is_file()
+    with pytest.raises(SystemExit):
+        parser.parse_args(["train", "slip", "--data", "x", "--epochs", "0"])
+
+
+def test_bad_training_input(tmp_path):
+    with pytest.raises(ConfigError, match="kind"):
+        TrainConfig(kind="depth")
+    with pytest.raises(ConfigError, match="epochs"):
+        TrainConfig(epochs=0)
+    with pytest.raises(DatasetError, match="manifest"):
+        train_model(_config("contact"), tmp_path, tmp_path / "x.pt", progress=False)
+    with pytest.raises(DatasetError, match="at least 2"):
+        split_episodes(1, 0.1, 0)
+    train, val = split_episodes(20, 0.1, 0)
+    assert sorted(train + val) == list(range(20)) and len(val) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    shutil.which("torchrun") is None
+    and not os.path.exists(os.path.join(os.path.dirname(sys.executable), "torchrun")),
+    reason="torchrun not installed",
+)
+def test_torchrun_two_processes(tiny_dataset, tmp_path):
+    torchrun = shutil.which("torchrun") or os.path.join(os.path.dirname(sys.executable), "torchrun")
+    out = tmp_path / "ddp.pt"
+    cmd = [
+        torchrun,
+        "--nproc_per_node",
+        "2",
+        "--master_port",
+        "29517",
+        "-m",
+        "tacdex.perception.cnn.cli",
+        "train",
+        "contact",
+        "--data",
+        str(tiny_dataset),
+        "--epochs",
+        "2",
+        "--out",
+        str(out),
+        "--seed",
+        "4",
+        "--batch-episodes",
+        "1",
+        "--quiet",
+        "--json",
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    report = json.loads(report_paths(out)[0].read_text())
+    assert report["world_size"] == 2 and report["epochs_run"] == 2
+    model, _ = load_checkpoint(out, "contact")
+    assert sum(p.numel() for p in model.parameters()) == report["n_parameters"]
