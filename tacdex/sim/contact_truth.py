@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
 from tacdex.sim.frame import SlipState
@@ -62,28 +63,36 @@ def _line_through(shape: Shape, X_SO: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def contact_line(
-    shape: Shape, X_SO: np.ndarray, contact_xy_m: np.ndarray, m_per_px: float
+    shape: Shape,
+    X_SO: np.ndarray,
+    contact: np.ndarray,
+    origin_px: tuple[int, int],
+    centre_px: tuple[float, float],
+    m_per_px: float,
 ) -> np.ndarray:
     """True contact line (angle_rad, offset_m, length_m) in S, NaN where not line-like.
 
-    ``contact_xy_m`` holds the (x, y) sensor coordinates (m) of the contact pixels.
+    ``contact`` is the contact mask of an image region whose top-left pixel is
+    ``origin_px`` = (u0, v0); ``centre_px`` = (u, v) of the sensor origin.
     """
     nan = np.full(3, np.nan)
-    if len(contact_xy_m) < 3:
-        return nan
     line = _line_through(shape, X_SO)
     if line is None:
         return nan
-    d = contact_xy_m - contact_xy_m.mean(axis=0)
-    sxx, syy, sxy = float(d[:, 0] @ d[:, 0]), float(d[:, 1] @ d[:, 1]), float(d[:, 0] @ d[:, 1])
-    # Principal variances of the contact region (2 x 2 eigenvalues in closed form).
-    mid, rad = 0.5 * (sxx + syy), math.hypot(0.5 * (sxx - syy), sxy)
+    mom = cv2.moments(contact.view(np.uint8), binaryImage=True)
+    if mom["m00"] < 3:
+        return nan
+    # Principal variances of the contact region from its central second moments (px^2).
+    suu, svv, suv = (mom[k] / mom["m00"] for k in ("mu20", "mu02", "mu11"))
+    mid, rad = 0.5 * (suu + svv), math.hypot(0.5 * (suu - svv), suv)
     lo, hi = mid - rad, mid + rad
-    if hi <= 0 or (lo > 0 and math.sqrt(hi / lo) < LINE_ASPECT):
+    if hi <= 0 or (lo > 1e-12 and math.sqrt(hi / lo) < LINE_ASPECT):
         return nan
     p0, d = line
     theta = wrap_line_angle(math.atan2(d[1], d[0]))
-    n = np.array([-math.sin(theta), math.cos(theta)])
-    t = np.array([math.cos(theta), math.sin(theta)])
-    s = contact_xy_m @ t
-    return np.array([theta, float(n @ p0), float(s.max() - s.min() + m_per_px)])
+    normal = np.array([-math.sin(theta), math.cos(theta)])
+    v, u = np.nonzero(contact)
+    s = (u + (origin_px[0] - centre_px[0])) * math.cos(theta) + (
+        v + (origin_px[1] - centre_px[1])
+    ) * math.sin(theta)
+    return np.array([theta, float(normal @ p0), float(s.max() - s.min() + 1.0) * m_per_px])

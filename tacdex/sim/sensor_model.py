@@ -65,6 +65,7 @@ class GelSlimModel:
         self.x_m = ((np.arange(W) - (W - 1) / 2) * self.m_per_px).astype(np.float32)
         self.y_m = ((np.arange(H) - (H - 1) / 2) * self.m_per_px).astype(np.float32)
         self.sigma_px = cfg.kernel_sigma_mm / cfg.mm_per_px
+        self._centre_px = ((W - 1) / 2, (H - 1) / 2)
         self._reach = gel.kernel_radius_px(self.sigma_px) + 2
         rng = np.random.default_rng(seed)
         self.effects = ImageEffects(cfg.shape, len(cfg.lights), self.options, rng)
@@ -156,10 +157,16 @@ class GelSlimModel:
         if self._field is None:
             return out
         (rs, cs), fx, fy = self._field
-        ok = (rows >= rs.start) & (rows < rs.stop) & (cols >= cs.start) & (cols < cs.stop)
-        r, c = rows[ok] - rs.start, cols[ok] - cs.start
-        out[ok, 0] = fx[r, c]
-        out[ok, 1] = fy[r, c]
+        r, c = rows - rs.start, cols - cs.start
+        h, w = fx.shape
+        inside = len(r) == 0 or (r.min() >= 0 and r.max() < h and c.min() >= 0 and c.max() < w)
+        sel = slice(None) if inside else (r >= 0) & (r < h) & (c >= 0) & (c < w)
+        flat = (r * w + c)[sel]
+        out[sel, 0] = fx.ravel()[flat]
+        out[sel, 1] = fy.ravel()[flat]
+        return out * np.float32(self.m_per_px)
+        out[:, 0] = fx.ravel()[flat]
+        out[:, 1] = fy.ravel()[flat]
         return out * np.float32(self.m_per_px)
 
     def _surface_field(
@@ -251,8 +258,9 @@ class GelSlimModel:
             shear_force = sh.force_n
             n_contact, n_slip = len(idx), int(np.count_nonzero(sh.slip))
             if n_contact:
-                xy = np.stack([self.x_m[cols], self.y_m[rows]], 1).astype(np.float64)
-                line = contact_line(shape, X_SO, xy, self.m_per_px)
+                line = contact_line(
+                    shape, X_SO, contact, (cs.start, rs.start), self._centre_px, self.m_per_px
+                )
         return TactileFrame(
             rgb=self.effects.add_noise(rgb),
             rgb_ref=self.rgb_ref,
