@@ -1,0 +1,345 @@
+"""Object-state estimation from touch: the box pose from contact edges and palm kinematics.
+
+Each palm keeps a belief of the box pose in its sensor frame, ``X_SO``. Between frames the
+belief rides with the palm (the contact sticks). Each tactile frame, the box edges that the
+belief predicts inside the camera's footprint are looked for in the estimated contact
+region (:class:`tacdex.perception.contact.ContactEstimate` mask, never ground truth):
+straight lines are found in the region by RANSAC (:func:`ransac_lines`), each predicted edge
+is matched to a line of similar angle and position, the imprint's outer boundary along it is
+fitted (:func:`boundary_fit`), and the belief is rotated about the sensor normal and
+shifted along the edge normal so that its edge matches the fit. One edge observes two of the
+three in-plane degrees of freedom, a corner (two edges) all three. The world estimate is
+``X_WS (measured palm) @ X_SO``, fused over palms.
+
+The gel's elastic skirt widens the imprint past the true edge by a fixed amount per sensor,
+``edge_bias_m``; :func:`tacdex.control.tactile_loop.calibrate_edge_bias` measures it once
+with a known press, as one calibrates a real sensor with a known object.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from tacdex.errors import ConfigError
+
+Segment = tuple[np.ndarray, np.ndarray]
+
+
+def _wrap_line(a: float) -> float:
+    return (a + math.pi / 2) % math.pi - math.pi / 2
+
+
+def _clip(p0: np.ndarray, p1: np.ndarray, hx: float, hy: float) -> Segment | None:
+    """Liang-Barsky clip of segment p0-p1 to the rectangle |x| <= hx, |y| <= hy."""
+    d = p1 - p0
+    t0, t1 = 0.0, 1.0
+    for p, q in ((-d[0], p0[0] + hx), (d[0], hx - p0[0]), (-d[1], p0[1] + hy), (d[1], hy - p0[1])):
+        if abs(p) < 1e-15:
+            if q < 0:
+                return None
+            continue
+        r = q / p
+        if p < 0:
+            t0 = max(t0, r)
+        else:
+            t1 = min(t1, r)
+        if t0 > t1:
+            return None
+    return p0 + t0 * d, p0 + t1 * d
+
+
+def contact_face(size_m: tuple[float, float, float], X_SO: np.ndarray) -> np.ndarray:
+    """(4, 2) corners in S (x, y, m) of the box face lying on the gel (normal nearest -z_S)."""
+    R = X_SO[:3, :3]
+    normal_body = R.T @ np.array([0.0, 0.0, -1.0])
+    axis = int(np.argmax(np.abs(normal_body)))
+    sign = 1.0 if normal_body[axis] > 0 else -1.0
+    half = 0.5 * np.asarray(size_m, float)
+    o1, o2 = [k for k in range(3) if k != axis]
+    corners = []
+    for s1, s2 in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+        p = np.zeros(3)
+        p[axis] = sign * half[axis]
+        p[o1], p[o2] = s1 * half[o1], s2 * half[o2]
+        corners.append((X_SO @ np.append(p, 1.0))[:2])
+    return np.array(corners)
+
+
+def visible_edges(
+    size_m: tuple[float, float, float],
+    X_SO: np.ndarray,
+    footprint_m: tuple[float, float],
+    margin_m: float = 0.002,
+    min_length_m: float = 0.006,
+) -> list[tuple[Segment, np.ndarray]]:
+    """Edges of the contact face inside the camera footprint (shrunk by ``margin_m``).
+
+    Returns ``((p0, p1), inward)`` per edge: its clipped end points in S and the unit
+    in-plane normal pointing into the face.
+    """
+    corners = contact_face(size_m, X_SO)
+    centre = corners.mean(0)
+    hx, hy = footprint_m[0] / 2 - margin_m, footprint_m[1] / 2 - margin_m
+    out = []
+    for k in range(4):
+        a, b = corners[k], corners[(k + 1) % 4]
+        seg = _clip(a, b, hx, hy)
+        if seg is None or np.linalg.norm(seg[1] - seg[0]) < min_length_m:
+            continue
+        t = (b - a) / np.linalg.norm(b - a)
+        n = np.array([-t[1], t[0]])
+        if n @ (centre - a) < 0:
+            n = -n
+        out.append((seg, n))
+    return out
+
+
+def ransac_lines(
+    points_m: np.ndarray,
+    n_lines: int = 2,
+    tol_m: float = 0.0008,
+    iters: int = 120,
+    min_points: int = 25,
+    seed: int = 0,
+    corner_m: float = 0.003,
+) -> list[tuple[np.ndarray, np.ndarray, int]]:
+    """Up to ``n_lines`` dominant straight lines in a point set (sequential RANSAC).
+
+    Each line is (point, unit direction, inliers), refitted by principal axis on its
+    inliers farther than ``corner_m`` from the other lines (the imprint rounds its
+    corners); a fixed ``seed`` keeps the result deterministic.
+    """
+    rng = np.random.default_rng(seed)
+    pts = np.asarray(points_m, float)
+    found: list[np.ndarray] = []
+    for _ in range(n_lines):
+        if len(pts) < min_points:
+            break
+        i = rng.integers(0, len(pts), (iters, 2))
+        a, b = pts[i[:, 0]], pts[i[:, 1]]
+        d = b - a
+        norm = np.linalg.norm(d, axis=1)
+        ok = norm > 4 * tol_m
+        if not ok.any():
+            break
+        a, d = a[ok], d[ok] / norm[ok, None]
+        nrm = np.stack([-d[:, 1], d[:, 0]], 1)
+        dist = np.abs((pts[None, :, :] - a[:, None, :]) @ nrm[:, :, None])[..., 0]  # (I, K)
+        counts = (dist < tol_m).sum(1)
+        best = int(np.argmax(counts))
+        inl = dist[best] < tol_m
+        if counts[best] < min_points:
+            break
+        found.append(pts[inl])
+        pts = pts[~inl]
+    first = [_pca(q) for q in found]
+    out = []
+    for i, q in enumerate(found):
+        # leave out the rounded corner where another line meets this one
+        keep = np.ones(len(q), bool)
+        for k, (c, d) in enumerate(first):
+            if k != i:
+                keep &= np.abs((q - c) @ np.array([-d[1], d[0]])) > corner_m
+        if np.count_nonzero(keep) >= min_points // 2:
+            q = q[keep]
+        c, d = _pca(q)
+        out.append((c, d, len(q)))
+    return out
+
+
+def _pca(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    c = q.mean(0)
+    _, _, vt = np.linalg.svd(q - c, full_matrices=False)
+    return c, vt[0]
+
+
+def boundary_fit(
+    points_m: np.ndarray,
+    c: np.ndarray,
+    d: np.ndarray,
+    seg: Segment,
+    inward: np.ndarray,
+    band_m: float = 0.003,
+    bin_m: float = 0.0015,
+    trim_m: float = 0.003,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Fit the imprint's outer boundary near the line (c, d) along the predicted edge ``seg``.
+
+    The contact region's strip along an edge varies in width, its outer side (the end of
+    the gel's skirt) does not: per ``bin_m`` along the edge, the outermost region point
+    within ``band_m`` of the line is kept, ``trim_m`` clear of the segment's ends, and a
+    line is fitted to them. Returns (point, unit direction) or None with under 5 bins.
+    """
+    n_out = np.array([-d[1], d[0]])
+    if n_out @ inward > 0:
+        n_out = -n_out
+    rel = np.asarray(points_m, float) - c
+    across = rel @ n_out
+    along = rel @ d
+    a0, a1 = sorted(((seg[0] - c) @ d, (seg[1] - c) @ d))
+    keep = (np.abs(across) < band_m) & (along > a0 + trim_m) & (along < a1 - trim_m)
+    if np.count_nonzero(keep) < 5:
+        return None
+    along, across = along[keep], across[keep]
+    bins, inv = np.unique(np.floor(along / bin_m).astype(np.int64), return_inverse=True)
+    if len(bins) < 5:
+        return None
+    outer = np.full(len(bins), -np.inf)
+    np.maximum.at(outer, inv, across)
+    centre = (bins + 0.5) * bin_m
+    q = c + centre[:, None] * d + outer[:, None] * n_out
+    return _pca(q)
+
+
+def region_points_m(mask: np.ndarray, m_per_px: float, stride: int = 2) -> np.ndarray:
+    """(K, 2) sensor-frame coordinates (m) of the mask's pixels (every ``stride``-th)."""
+    H, W = mask.shape
+    v, u = np.nonzero(mask[::stride, ::stride])
+    u = u * stride
+    v = v * stride
+    return np.stack([(u - (W - 1) / 2) * m_per_px, (v - (H - 1) / 2) * m_per_px], 1)
+
+
+@dataclass(frozen=True)
+class BeliefConfig:
+    """Object-state estimator settings.
+
+    Attributes:
+        gate_m: largest distance (m) between a predicted edge and the detected line
+            matched to it.
+        gain: fraction of the measured correction applied per frame, in (0, 1].
+        edge_bias_m: how far the imprint's edge lies outside the true edge (m).
+        max_angle_rad: larger edge rotations in one frame are rejected as outliers (rad).
+    """
+
+    gate_m: float = 0.012
+    gain: float = 0.5
+    edge_bias_m: float = 0.0
+    max_angle_rad: float = math.radians(12.0)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.gate_m) and self.gate_m > 0):
+            raise ConfigError("gate_m", self.gate_m, "a finite value > 0 m")
+        if not (0.0 < self.gain <= 1.0):
+            raise ConfigError("gain", self.gain, "(0, 1]")
+        if not (math.isfinite(self.edge_bias_m) and abs(self.edge_bias_m) < 0.005):
+            raise ConfigError("edge_bias_m", self.edge_bias_m, "|value| < 0.005 m")
+        if not (0.0 < self.max_angle_rad < math.pi / 2):
+            raise ConfigError("max_angle_rad", self.max_angle_rad, "(0, pi/2) rad")
+
+
+class ObjectBelief:
+    """Per-palm beliefs ``X_SO`` of one box, corrected by the edges seen in the imprint.
+
+    Args:
+        size_m: nominal box extents (m).
+        footprint_m: camera footprint (x, y) on the gel (m).
+        n_palms: number of palms.
+        config: estimator settings.
+    """
+
+    def __init__(
+        self,
+        size_m: tuple[float, float, float],
+        footprint_m: tuple[float, float],
+        n_palms: int,
+        config: BeliefConfig | None = None,
+    ) -> None:
+        self.size_m = tuple(float(v) for v in size_m)
+        self.footprint_m = footprint_m
+        self.config = config or BeliefConfig()
+        self.X_SO: list[np.ndarray | None] = [None] * n_palms
+        self.edges_seen = [0] * n_palms
+
+    def init(self, palm: int, X_SO: np.ndarray) -> None:
+        """Set palm ``palm``'s belief (pose of the box in its sensor frame, 4 x 4)."""
+        self.X_SO[palm] = np.asarray(X_SO, float).copy()
+
+    def predicted_edges(self, palm: int) -> list[tuple[Segment, np.ndarray]]:
+        """Edges the belief expects in palm ``palm``'s image."""
+        X = self.X_SO[palm]
+        return [] if X is None else visible_edges(self.size_m, X, self.footprint_m)
+
+    def update(self, palm: int, mask: np.ndarray | None, m_per_px: float) -> int:
+        """Correct the belief from the estimated contact region ``mask`` (H x W bool).
+
+        Returns the number of edges used (0: nothing seen, belief unchanged).
+        """
+        X = self.X_SO[palm]
+        if X is None or mask is None or not mask.any():
+            return 0
+        pts = region_points_m(mask, m_per_px)
+        lines = ransac_lines(pts)
+        used = 0
+        for _ in range(2):  # two passes; edges are re-predicted after every correction
+            n_edges = len(visible_edges(self.size_m, X, self.footprint_m))
+            for k in range(n_edges):
+                edges = visible_edges(self.size_m, X, self.footprint_m)
+                if k >= len(edges):
+                    break
+                seg, inward = edges[k]
+                fit = self._associate(lines, seg, inward)
+                if fit is not None:
+                    fit = boundary_fit(pts, fit[0], fit[1], seg, inward)
+                if fit is None:
+                    continue
+                c, d = fit
+                t = (seg[1] - seg[0]) / np.linalg.norm(seg[1] - seg[0])
+                dth = _wrap_line(math.atan2(d[1], d[0]) - math.atan2(t[1], t[0]))
+                g = self.config.gain
+                mid = 0.5 * (seg[0] + seg[1])
+                rot = np.eye(4)
+                rot[:2, :2] = [
+                    [math.cos(g * dth), -math.sin(g * dth)],
+                    [math.sin(g * dth), math.cos(g * dth)],
+                ]
+                pivot = np.eye(4)
+                pivot[:2, 3] = mid
+                X = pivot @ rot @ np.linalg.inv(pivot) @ X
+                # true edge = fitted imprint edge moved inwards by the skirt bias
+                n = np.array([-d[1], d[0]])
+                if n @ inward < 0:
+                    n = -n
+                edge_pt = c + self.config.edge_bias_m * n
+                shift = (edge_pt - mid) @ n  # the rotated predicted edge still passes mid
+                X[:2, 3] += g * shift * n
+                used += 1
+            if used == 0:
+                break
+        self.X_SO[palm] = X
+        self.edges_seen[palm] += used
+        return used
+
+    def _associate(
+        self, lines: list[tuple[np.ndarray, np.ndarray, int]], seg: Segment, inward: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The detected line matching a predicted edge (angle and distance gates), if any."""
+        t = (seg[1] - seg[0]) / np.linalg.norm(seg[1] - seg[0])
+        mid = 0.5 * (seg[0] + seg[1])
+        best, best_cost = None, math.inf
+        for c, d, _ in lines:
+            dth = abs(_wrap_line(math.atan2(d[1], d[0]) - math.atan2(t[1], t[0])))
+            if dth > self.config.max_angle_rad:
+                continue
+            # distance of the predicted mid point from the detected line
+            dist = abs((mid - c) @ np.array([-d[1], d[0]]))
+            if dist > self.config.gate_m:
+                continue
+            cost = dist / self.config.gate_m + dth / self.config.max_angle_rad
+            if cost < best_cost:
+                best, best_cost = (c, d), cost
+        return best
+
+    def world(self, X_WS: list[np.ndarray]) -> np.ndarray | None:
+        """Fused world estimate X_WO (4 x 4) from the palms' measured poses and beliefs."""
+        ests = [W @ X for W, X in zip(X_WS, self.X_SO, strict=True) if X is not None]
+        if not ests:
+            return None
+        out = np.eye(4)
+        out[:3, 3] = np.mean([e[:3, 3] for e in ests], 0)
+        out[:3, :3] = Rotation.from_matrix(np.array([e[:3, :3] for e in ests])).mean().as_matrix()
+        return out

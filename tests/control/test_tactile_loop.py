@@ -1,0 +1,211 @@
+"""The live tactile loop: determinism, reliability on lost contact, feedback vs open loop, CLI."""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import math
+from contextlib import redirect_stdout
+
+import numpy as np
+import pytest
+
+from tacdex.control.contact_controller import ContactStateController
+from tacdex.control.contact_state import ContactEstimate, PlannedContact
+from tacdex.control.execution import ExecutionConfig, execute
+from tacdex.control.object_belief import ObjectBelief, ransac_lines, visible_edges
+from tacdex.control.placements import Box, PlanarPose
+from tacdex.control.primitives import pull_plan
+from tacdex.control.setups import pull_setup
+from tacdex.control.tactile_loop import TactileSensing
+from tacdex.control.tasks import Task
+from tacdex.sim import Box as SimBox
+from tacdex.sim import GelSlimModel, ImageOptions
+from tacdex.sim.palm_world import PalmWorld, PalmWorldConfig, reduced_gelslim
+
+BOX = Box()
+BOX_SHAPE = SimBox(BOX.size_m)
+
+
+def short_pull(goal_x: float = 0.016) -> Task:
+    start = PlanarPose(0.0, 0.0, 0.0, 0)
+    goal = PlanarPose(goal_x, 0.0, 0.0, 0)
+    return Task("pull", BOX, start, goal, pull_plan(BOX, start, goal))
+
+
+def run_short(feedback: str, seed: int = 0, error=(0.0, 0.0, 0.0)):
+    task = short_pull()
+    cfg = PalmWorldConfig(seed=seed)
+    true_start = PlanarPose(error[0], error[1], error[2], 0)
+    with PalmWorld(cfg, X_WO=true_start.matrix(BOX)) as world:
+        world.step(24)
+        return execute(world, task, ExecutionConfig(feedback=feedback))
+
+
+def test_same_seed_same_run():
+    a = run_short("tactile", seed=3, error=(0.002, -0.001, math.radians(2.0)))
+    b = run_short("tactile", seed=3, error=(0.002, -0.001, math.radians(2.0)))
+    assert a.ticks == b.ticks
+    assert a.pos_err_m == b.pos_err_m and a.rot_err_rad == b.rot_err_rad
+    assert a.pose_est_err_m == b.pose_est_err_m
+    assert a.counts == b.counts
+
+
+def test_tactile_beats_open_loop_on_a_perturbed_pull():
+    err = (0.004, -0.002, math.radians(4.0))
+    tactile = run_short("tactile", error=err)
+    none = run_short("none", error=err)
+    # open loop keeps the initial error (about 4.5 mm / 4 deg) and fails the issue's success
+    # test (3 mm and 2 deg); feedback passes it and removes most of the rotation error
+    assert none.pos_err_m > 0.003 and none.rot_err_rad > math.radians(3.0)
+    assert not none.success and tactile.success
+    assert tactile.pos_err_m < none.pos_err_m
+    assert tactile.rot_err_rad < 0.5 * none.rot_err_rad
+    # the touch estimate beats the open-loop belief (the plan) about where the box is
+    assert tactile.pose_est_err_m < none.pose_est_err_m
+
+
+def test_lost_contact_frame_holds_and_is_counted():
+    cfg = reduced_gelslim(2)
+    model = GelSlimModel(cfg, ImageOptions.noisy(), seed=0)
+    far = np.eye(4)
+    far[2, 3] = 0.05  # the box is 5 cm away from the gel: no contact in the image
+    frame = model.render(BOX_SHAPE, far)
+    sensing = TactileSensing("tactile", BOX.size_m, cfg.footprint_m, 1, 6000.0)
+    sensing.init_belief(0, far)
+    est = sensing.estimate(0, frame, 5e-4, update_belief=True)
+    assert not est.valid and not est.in_contact
+    assert sensing.estimate(0, None, 5e-4, update_belief=True).valid is False
+    # a corrupted image (all black) must not raise either
+    frame.rgb = np.zeros_like(frame.rgb)
+    assert not sensing.estimate(0, frame, 5e-4, update_belief=True).valid
+    assert sensing.counts["sensor_error"] == 1 and sensing.counts["lost_frames"] >= 1
+    assert sensing.counts["lost_frames"] + sensing.counts["estimator_error"] == 2
+    ctrl = ContactStateController(pull_setup())
+    cmd = ctrl.step([est], [PlannedContact()])
+    assert cmd.status == "hold" and np.all(cmd.delta_normal_n == 0.0)
+    assert ctrl.counts["hold"] == 1
+    nan_est = ContactEstimate(math.nan, 0.0, 1, 3.0)
+    assert ctrl.step([nan_est], [PlannedContact()]).status == "hold"
+
+
+def test_belief_recovers_a_corner_from_the_imprint():
+    cfg = reduced_gelslim(2)
+    model = GelSlimModel(cfg, ImageOptions.noisy(), seed=1)
+    from tacdex.control.tactile_loop import calibrate_edge_bias
+    from tacdex.perception.estimator import OpenCVEstimator
+
+    def pose(x, y, yaw):
+        X = np.eye(4)
+        c, s = math.cos(yaw), math.sin(yaw)
+        X[:2, :2] = [[c, -s], [s, c]]
+        X[:3, 3] = [x, y, BOX.size_m[2] / 2 - 6e-4]
+        return X
+
+    true = pose(-0.038, -0.066, math.radians(1.0))
+    frame = model.render(BOX_SHAPE, true, normal_force_n=3.0)
+    mask = OpenCVEstimator().estimate(frame).contact.mask
+    assert len(ransac_lines(np.argwhere(mask)[:, ::-1] * cfg.m_per_px)) == 2
+    from tacdex.control.object_belief import BeliefConfig
+
+    belief = ObjectBelief(
+        BOX.size_m,
+        cfg.footprint_m,
+        1,
+        BeliefConfig(gain=1.0, edge_bias_m=calibrate_edge_bias(cfg, ImageOptions())),
+    )
+    prior = pose(-0.035, -0.069, math.radians(-3.0))
+    belief.init(0, prior)
+    assert len(visible_edges(BOX.size_m, belief.X_SO[0], cfg.footprint_m)) == 2
+    for _ in range(3):
+        assert belief.update(0, mask, cfg.m_per_px) >= 2
+    X = belief.X_SO[0]
+    # the corner seen in a noisy image removes most of a 4.2 mm / 4 deg prior error
+    prior_err = np.linalg.norm(prior[:2, 3] - true[:2, 3])
+    assert np.linalg.norm(X[:2, 3] - true[:2, 3]) < 0.6 * prior_err
+    yaw = math.atan2(X[1, 0], X[0, 0])
+    assert abs(yaw - math.radians(1.0)) < 0.5 * math.radians(4.0)
+
+
+@pytest.mark.slow
+def test_run_cli_json_fields_default_pull():
+    from tacdex.control.run_cli import register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["run", "--primitive", "pull", "--feedback", "oracle", "--json"])
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        assert args.func(args) == 0
+    out = json.loads(buf.getvalue().strip().splitlines()[-1])
+    for key in (
+        "success",
+        "pos_err_mm",
+        "rot_err_deg",
+        "pose_est_err_mm",
+        "pose_est_err_deg",
+        "slip_events",
+        "loop_hz",
+    ):
+        assert key in out
+    assert out["success"] is True and out["pos_err_mm"] < 3.0
+
+
+def _cli(argv: list[str]) -> dict:
+    from tacdex.control.run_cli import register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(argv)
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        assert args.func(args) == 0
+    return json.loads(buf.getvalue().strip().splitlines()[-1])
+
+
+def test_cli_json_fields_on_a_short_task(monkeypatch, tmp_path):
+    import tacdex.control.trials as trials
+
+    monkeypatch.setattr(trials, "default_task", lambda primitive: short_pull(0.008))
+    rrd = tmp_path / "run.rrd"
+    out = _cli(
+        [
+            "run",
+            "--primitive",
+            "pull",
+            "--feedback",
+            "oracle",
+            "--seed",
+            "1",
+            "--rrd",
+            str(rrd),
+            "--json",
+        ]
+    )
+    for key in (
+        "success",
+        "pos_err_mm",
+        "rot_err_deg",
+        "pose_est_err_mm",
+        "pose_est_err_deg",
+        "slip_events",
+        "loop_hz",
+    ):
+        assert key in out
+    assert out["pose_est_err_mm"] == 0.0  # oracle: the estimate is the truth
+    from tacdex.viz.rerun_log import recording_rows
+
+    rows = recording_rows(rrd)
+    assert any(k.startswith("/world/box") for k in rows)
+    assert any(k.startswith("/palm0/rgb") for k in rows)
+    assert any(k.startswith("/signals") for k in rows)
+    assert "/palm0/rgb/est_line" in rows and "/palm0/rgb/true_edge" in rows
+    summary = _cli(
+        ["trial", "--primitive", "pull", "--n", "1", "--feedback", "none", "--seed", "2", "--json"]
+    )
+    assert summary["n"] == 1 and 0.0 <= summary["success_rate"] <= 1.0
+    for key in ("pos_err_mm", "rot_err_deg"):
+        assert set(summary[key]) == {"median", "p95"}
+    for key in ("pose_est_err_mm", "pose_est_err_deg", "loop_hz"):
+        assert "median" in summary[key]
