@@ -30,6 +30,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--calibration", help="CAL.json from `tacdex calibrate --out`: rectify first")
     p.add_argument("--fps", type=float, default=90.0, help="frame rate of --sequence (Hz)")
     p.add_argument("--json", action="store_true", help="print JSON (one line per frame)")
+    p.add_argument(
+        "--estimator",
+        choices=["opencv", "cnn"],
+        default="opencv",
+        help="estimator family (default opencv, the most accurate on the held-out suite)",
+    )
     p.set_defaults(func=cmd_estimate)
 
     c = sub.add_parser(
@@ -48,6 +54,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--frames", type=int, default=30, help="frames at full press per episode")
     e.add_argument("--report", help="write a PNG report here")
     e.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    e.add_argument(
+        "--estimator",
+        choices=["opencv", "cnn"],
+        default="opencv",
+        help="estimator family (default opencv, the most accurate on the held-out suite)",
+    )
+    e.add_argument(
+        "--hard",
+        action="store_true",
+        help="hardest image randomisation: strong noise, uneven light, blur, JPEG, missing markers",
+    )
     e.set_defaults(func=cmd_eval)
 
 
@@ -64,7 +81,7 @@ def _scale(args: argparse.Namespace, cal: object | None) -> float:
 def cmd_estimate(args: argparse.Namespace) -> int:
     """Run ``tacdex estimate``."""
     from tacdex.perception.calibration import Calibration
-    from tacdex.perception.estimator import OpenCVEstimator
+    from tacdex.perception.cnn import load_estimator
     from tacdex.perception.io import iter_sequence, read_image
 
     if (args.image is None) == (args.sequence is None):
@@ -78,7 +95,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     if cal is not None:
         ref = cal.rectify(ref)
     scale = _scale(args, cal)
-    est = OpenCVEstimator()
+    est = load_estimator(args.estimator)
     if args.image is not None:
         img = read_image(args.image)
         if cal is not None:
@@ -163,7 +180,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise ConfigError("--seed", args.seed, "an integer >= 0")
     if args.frames < 2:
         raise ConfigError("--frames", args.frames, "an integer >= 2")
-    out = evaluate(args.seed, args.n, args.frames, report=args.report)
+    out = evaluate(
+        args.seed,
+        args.n,
+        args.frames,
+        report=args.report,
+        estimator=args.estimator,
+        hard=args.hard,
+    )
     if args.json:
         print(json.dumps(out))
     else:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tacdex.perception.estimator import OpenCVEstimator
+from tacdex.perception.estimator import Estimator, OpenCVEstimator
 from tacdex.perception.scenarios import EvalCase, sample_cases
 from tacdex.sim.frame import SlipState, TactileFrame
 
@@ -56,8 +56,11 @@ class _Acc:
     worst: list[tuple[float, int, int]] = field(default_factory=list)
 
 
-def _episode(acc: _Acc, frames: list[TactileFrame], case_idx: int) -> list[int]:
-    est = OpenCVEstimator()
+def _episode(
+    acc: _Acc, frames: list[TactileFrame], case_idx: int, est: Estimator | None = None
+) -> list[int]:
+    est = OpenCVEstimator() if est is None else est
+    est.reset()
     pred: list[int] = []
     for k, f in enumerate(frames):
         e = est.estimate(f)  # reads rgb, rgb_ref, mm_per_px, t_s only
@@ -117,22 +120,37 @@ def evaluate(
     frames: int = 30,
     approach_frames: int = 6,
     report: str | Path | None = None,
+    estimator: str = "opencv",
+    hard: bool = False,
 ) -> dict[str, object]:
     """Render ``n`` held-out episodes from ``seed``, run the estimators, return the metrics.
 
     The returned dict holds the ``tacdex eval --json`` fields; ``report`` writes a PNG.
+    ``estimator`` picks the family (``opencv`` or ``cnn``); ``hard`` applies the hardest
+    image randomisation (strong noise, uneven light, blur, JPEG, painted-out markers) to
+    every rendered frame, drawn from the same seed.
     """
+    from tacdex.perception.cnn import load_estimator
+
     cases = sample_cases(seed, n, frames, approach_frames)
     acc = _Acc()
+    est = load_estimator(estimator)
     keep: list[list[TactileFrame]] = []
     for i, case in enumerate(cases):
         fr = render_case(case)
-        _episode(acc, fr, i)
+        if hard:
+            from tacdex.perception.cnn.augment import harden_frames
+
+            radius_px = case.sensor.marker_radius_mm / fr[0].mm_per_px
+            fr = harden_frames(fr, radius_px, np.random.default_rng([seed, i, 99]))
+        _episode(acc, fr, i, est)
         if report is not None:
             keep.append(fr)
     conf = acc.confusion
     total = int(conf.sum())
     out: dict[str, object] = {
+        "estimator": estimator,
+        "hard": hard,
         "seed": seed,
         "episodes": n,
         "frames": total,

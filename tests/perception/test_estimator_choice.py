@@ -1,0 +1,66 @@
+"""``--estimator opencv|cnn`` and ``--hard`` on ``tacdex estimate`` and ``tacdex eval``."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import pytest
+
+from tacdex.cli import main
+from tacdex.sim import ScriptedPress, render_scripted
+
+
+@pytest.fixture(scope="module")
+def edge_pair(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pair")
+    f = render_scripted(ScriptedPress(rpy_rad=(math.pi / 4, 0.0, math.radians(25.0)), frames=1))[0]
+    cv2.imwrite(str(d / "img.png"), f.rgb[..., ::-1])
+    cv2.imwrite(str(d / "ref.png"), f.rgb_ref[..., ::-1])
+    return d / "img.png", d / "ref.png"
+
+
+@pytest.mark.parametrize("family", ["opencv", "cnn"])
+def test_estimate_with_either_family_finds_the_edge(edge_pair, capsys, family):
+    img, ref = edge_pair
+    assert (
+        main(["estimate", str(img), "--reference", str(ref), "--estimator", family, "--json"]) == 0
+    )
+    out = json.loads(capsys.readouterr().out)
+    assert out["contact"] is True
+    assert out["line"]["angle_deg"] == pytest.approx(25.0, abs=1.0)
+
+
+def test_eval_hard_cnn_reports_the_same_fields(capsys):
+    assert (
+        main(
+            [
+                "eval",
+                "--seed",
+                "5",
+                "--n",
+                "1",
+                "--frames",
+                "4",
+                "--estimator",
+                "cnn",
+                "--hard",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    out = json.loads(capsys.readouterr().out)
+    assert out["estimator"] == "cnn" and out["hard"] is True
+    for key in (
+        "line_angle_err_deg",
+        "line_offset_err_mm",
+        "contact_iou",
+        "slip_accuracy",
+        "slip_f1_partial",
+        "slip_lead_ms",
+        "latency_ms",
+    ):
+        assert key in out
+    assert 0.0 <= out["slip_accuracy"] <= 1.0
