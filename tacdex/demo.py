@@ -28,10 +28,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     d.add_argument("--seed", type=int, default=0, metavar="S", help="seed of all randomness")
     d.add_argument("--frames", type=int, default=60, metavar="N", help="slide/twist frames")
+    d.add_argument(
+        "--scene",
+        choices=["press", "reorient"],
+        default="press",
+        help="press: scripted box edge on one sensor (default); reorient: the live dual-palm "
+        "loop moving a box to another face through a planned primitive chain (slow: minutes)",
+    )
     d.set_defaults(func=_demo)
 
 
 def _demo(args: argparse.Namespace) -> int:
+    if args.scene == "reorient":
+        return _reorient(args)
     from tacdex.perception.estimator import OpenCVEstimator
     from tacdex.sim import ImageOptions, ScriptedPress, SlipState, render_scripted
     from tacdex.viz.contact_sheet import contact_sheet
@@ -83,3 +92,15 @@ def _demo(args: argparse.Namespace) -> int:
 
 def _median(values: list[float]) -> float | None:
     return round(float(np.median(values)), 4) if values else None
+
+
+def _reorient(args: argparse.Namespace) -> int:
+    """The live loop: plan a reorientation of the box and execute it on tactile feedback."""
+    from tacdex.control.chain import run_chain
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    rrd = args.out / "demo_reorient.rrd"
+    result = run_chain("0,0,0,-z", "0.05,0,0,+x", feedback="tactile", seed=args.seed, rrd=str(rrd))
+    result["rrd"] = str(rrd)
+    print(json.dumps(result, indent=2, default=str))
+    return 0
