@@ -17,7 +17,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--repeats", type=int, default=3, help="repeats; the best is kept")
     r.set_defaults(func=_render)
     d = bsub.add_parser("dataset", help="dataset generation, processing and loading speed")
-    d.add_argument("--json", action="store_true", help="print one JSON object (the default)")
+    from tacdex.datasets.bench import add_arguments
+
+    add_arguments(d)
     d.set_defaults(func=_dataset)
 
 

@@ -42,8 +42,9 @@ class ImageEffects:
         self.illumination = illum.astype(np.float32)
         self.noise_std = options.noise_std
         if self.noise_std > 0:
-            noise = rng.normal(0.0, self.noise_std, (_BANK, H + _PAD, W + _PAD, 3))
-            noise = np.clip(np.round(noise), -255, 255)
+            noise = rng.standard_normal((_BANK, H + _PAD, W + _PAD, 3), dtype=np.float32)
+            noise = np.rint(noise * np.float32(self.noise_std))
+            np.clip(noise, -255, 255, out=noise)
             self._pos = np.maximum(noise, 0).astype(np.uint8)
             self._neg = np.maximum(-noise, 0).astype(np.uint8)
 

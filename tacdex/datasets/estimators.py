@@ -1,0 +1,114 @@
+"""The small estimator interface offline processing runs, and its perception adapter.
+
+Processing only needs a :class:`FrameEstimator`: an object that is reset at the start of
+every sequence (episode) and then called once per frame, in order, with what a real sensor
+gives (image, no-contact reference, scale, optionally tracked markers), returning a mapping
+with some of the :data:`ESTIMATE_FIELDS`. Fields it leaves out are stored as their fill
+value. :class:`PerceptionEstimator` wraps :class:`tacdex.perception.estimator.OpenCVEstimator`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any, Protocol
+
+import numpy as np
+
+#: Estimate fields: name -> (dtype, per-frame shape, fill value when not estimated).
+ESTIMATE_FIELDS: dict[str, tuple[np.dtype, tuple[int, ...], Any]] = {
+    "contact": (np.dtype(np.bool_), (), False),
+    "contact_type": (np.dtype(np.uint8), (), 0),
+    "centroid_px": (np.dtype(np.float64), (2,), math.nan),
+    "area_mm2": (np.dtype(np.float64), (), math.nan),
+    "line": (np.dtype(np.float64), (3,), math.nan),
+    "line_std": (np.dtype(np.float64), (2,), math.nan),
+    "slip_state": (np.dtype(np.int8), (), -1),
+    "slip_confidence": (np.dtype(np.float64), (), math.nan),
+}
+#: ``contact_type`` codes.
+CONTACT_TYPES: tuple[str, ...] = ("none", "line", "patch", "point")
+
+
+class FrameEstimator(Protocol):
+    """What offline processing runs over every frame of a sequence."""
+
+    name: str
+
+    def reset(self) -> None:
+        """Forget any state: the next frame starts a new sequence."""
+
+    def __call__(
+        self,
+        rgb: np.ndarray,
+        rgb_ref: np.ndarray,
+        mm_per_px: float,
+        markers_px: np.ndarray | None = None,
+        markers_ref_px: np.ndarray | None = None,
+    ) -> Mapping[str, Any]:
+        """Estimate one frame (H x W x 3 uint8 image, reference, mm per pixel)."""
+
+
+class PerceptionEstimator:
+    """The OpenCV estimator of :mod:`tacdex.perception` behind :class:`FrameEstimator`.
+
+    Args:
+        use_markers: pass the dataset's stored ``markers_px`` to the estimator instead of
+            detecting markers in the image. Off by default: in a simulated dataset they
+            are the true positions, which a real sensor does not give.
+    """
+
+    name = "perception-opencv"
+
+    def __init__(self, use_markers: bool = False) -> None:
+        from tacdex.perception.estimator import OpenCVEstimator
+
+        self._estimator = OpenCVEstimator()
+        self.use_markers = use_markers
+
+    def reset(self) -> None:
+        """Start a new sequence (forget marker motion and slip history)."""
+        self._estimator.reset()
+
+    def __call__(
+        self,
+        rgb: np.ndarray,
+        rgb_ref: np.ndarray,
+        mm_per_px: float,
+        markers_px: np.ndarray | None = None,
+        markers_ref_px: np.ndarray | None = None,
+    ) -> dict[str, Any]:
+        """Estimate contact geometry and slip state of one frame."""
+        markers = markers_px if self.use_markers else None
+        est = self._estimator.estimate_images(rgb, rgb_ref, mm_per_px, markers)
+        contact = est.contact
+        out: dict[str, Any] = {
+            "contact": bool(contact.contact),
+            "contact_type": CONTACT_TYPES.index(contact.type)
+            if contact.type in CONTACT_TYPES
+            else 0,
+            "area_mm2": float(contact.area_mm2),
+            "slip_state": int(est.slip.state),
+            "slip_confidence": float(est.slip.confidence),
+        }
+        if contact.centroid_px is not None:
+            out["centroid_px"] = contact.centroid_px
+        if contact.line is not None:
+            out["line"] = contact.line.as_array()
+            out["line_std"] = (contact.line.angle_std_rad, contact.line.offset_std_m)
+        return out
+
+
+def empty_estimates(n: int) -> dict[str, np.ndarray]:
+    """Arrays for ``n`` frames filled with every field's fill value."""
+    return {
+        key: np.full((n, *shape), fill, dtype=dtype)
+        for key, (dtype, shape, fill) in ESTIMATE_FIELDS.items()
+    }
+
+
+def store_estimate(arrays: dict[str, np.ndarray], i: int, estimate: Mapping[str, Any]) -> None:
+    """Copy one frame's estimate into row ``i`` of :func:`empty_estimates` arrays."""
+    for key, value in estimate.items():
+        if key in arrays:
+            arrays[key][i] = np.asarray(value, dtype=arrays[key].dtype)
