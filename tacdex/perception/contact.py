@@ -187,6 +187,16 @@ class ContactEstimate:
         }
 
 
+def _quantile(values: np.ndarray, q: float) -> float:
+    """``np.percentile(values, 100 q)`` (linear interpolation) by a partial sort."""
+    pos = q * (values.size - 1)
+    k = int(pos)
+    if k + 1 >= values.size:
+        return float(np.partition(values, k)[k])
+    lo, hi = np.partition(values, (k, k + 1))[[k, k + 1]]
+    return float(lo + (pos - k) * (hi - lo))
+
+
 class ContactDetector:
     """Contact region and geometry from (image, reference); caches the processed reference."""
 
@@ -244,21 +254,28 @@ class ContactDetector:
         valid = self._valid(marker_mask, rgb)
         np.multiply(valid, valid_ref, out=valid)
         s = max(self.config.smooth_sigma_px, 0.5)
+        valid3 = cv2.merge((valid, valid, valid))
         fv = cv2.subtract(self._reduce(rgb), ref, dtype=cv2.CV_32F)
-        fv *= valid[:, :, None]
+        cv2.multiply(fv, valid3, dst=fv)
         d = cv2.GaussianBlur(fv, (0, 0), s)
         wsum = cv2.GaussianBlur(valid, (0, 0), s)
         # marker holes are filled from a coarser scale (normalised convolution at two
         # scales), so the static marker grid leaves no bead pattern along the contact; the
-        # coarse blur runs on the half-resolution pyramid level (the same sigma in px)
+        # coarse blur runs on the half-resolution pyramid level, weighted there (a quarter
+        # of the pixels) and brought back with pyrUp. pyrDown and pyrUp each blur with a
+        # variance of 1 px^2, so the half-level sigma makes the total (3 s)^2 px^2.
         h, w = valid.shape
-        a = np.float32(0.05)
-        cf = cv2.GaussianBlur(cv2.pyrDown(fv), (0, 0), 1.5 * s)
-        cw = cv2.GaussianBlur(cv2.pyrDown(valid), (0, 0), 1.5 * s)
-        d += a * cv2.resize(cf, (w, h), interpolation=cv2.INTER_LINEAR)
-        wsum += a * cv2.resize(cw, (w, h), interpolation=cv2.INTER_LINEAR)
-        np.maximum(wsum, np.float32(1e-3), out=wsum)
-        d *= (gain / wsum)[:, :, None]
+        a = 0.05
+        sh = math.sqrt(max((3 * s) ** 2 - 2.0, 0.25)) / 2
+        cf = cv2.GaussianBlur(cv2.pyrDown(fv), (0, 0), sh)
+        cw = cv2.GaussianBlur(cv2.pyrDown(valid), (0, 0), sh)
+        cv2.multiply(cf, (a, a, a, 0), dst=cf)
+        cv2.multiply(cw, a, dst=cw)
+        cv2.add(d, cv2.pyrUp(cf, dstsize=(w, h)), dst=d)
+        cv2.add(wsum, cv2.pyrUp(cw, dstsize=(w, h)), dst=wsum)
+        cv2.max(wsum, 1e-3, dst=wsum)
+        g = cv2.divide(gain, wsum)
+        cv2.multiply(d, cv2.merge((g, g, g)), dst=d)
         self.signed = d
         return cv2.transform(np.abs(d), _SUM_CHANNELS)
 
@@ -266,18 +283,13 @@ class ContactDetector:
         """Binary contact region (uint8 0/1, reduced grid) and its raw-fill fraction."""
         cfg = self.config
         sub = diff[::3, ::3].ravel()
-        half = sub.size // 2
-        med = float(np.partition(sub, half)[half])
-        mad = float(np.partition(np.abs(sub - med), half)[half])
+        med = _quantile(sub, 0.5)
+        mad = _quantile(np.abs(sub - med), 0.5)
         floor = max(cfg.min_threshold, med + cfg.threshold_sigmas * 1.4826 * mad)
         above = diff[diff > floor]
         # robust peak: a high percentile of the contact signal, not the maximum (one stray
         # marker residue must not move the threshold)
-        if above.size >= 10:
-            k = int(0.9 * (above.size - 1))
-            peak = float(np.partition(above, k)[k])
-        else:
-            peak = floor
+        peak = _quantile(above, 0.9) if above.size >= 10 else floor
         thresh = max(floor, cfg.relative * peak)
         raw = cv2.threshold(diff, thresh, 1, cv2.THRESH_BINARY)[1].astype(np.uint8)
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
@@ -294,7 +306,7 @@ class ContactDetector:
         filled = raw.copy()
         contours, _ = cv2.findContours(raw, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(filled, contours, -1, 1, thickness=cv2.FILLED)
-        fill = float(raw.sum()) / max(float(filled.sum()), 1.0)
+        fill = cv2.countNonZero(raw) / max(cv2.countNonZero(filled), 1)
         self.core = (filled > 0) & (diff > max(thresh, cfg.core_relative * peak))
         return filled, fill
 
@@ -359,7 +371,8 @@ class ContactDetector:
             ca, sa = math.cos(a), math.sin(a)
             m_px = mm_per_px * 1e-3
             x0, y0 = (w - 1) / 2, (h - 1) / 2
-            ys, xs = np.nonzero(small)
+            xy = cv2.findNonZero(small).reshape(-1, 2)  # row-major order, as np.nonzero
+            xs, ys = xy[:, 0], xy[:, 1]
             pu = xs * s + (s - 1) / 2 - cu
             pv = ys * s + (s - 1) / 2 - cv
             t_n = -sa * pu + ca * pv

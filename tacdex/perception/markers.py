@@ -122,17 +122,21 @@ def detect_markers_with_mask(
     aspect = np.maximum(w, h) / np.maximum(np.minimum(w, h), 1)
     good = (area >= cfg.min_area_px) & (area <= cfg.max_area_px) & (fill > 0.4) & (aspect < 2.5)
     keep = np.flatnonzero(good) + 1
-    lut = np.zeros(n, np.uint8)
-    lut[keep] = 255
-    mask = lut[labels]
-    # Intensity-weighted centroids over the labelled pixels only.
-    idx = np.flatnonzero(mask)
-    lab = labels.ravel()[idx]
-    weight = hp.ravel()[idx].astype(np.float64) - (thresh - 1.0)
-    width = gray.shape[1]
+    # work on the thresholded pixels only (a few percent of the image), not on full images
+    xy = cv2.findNonZero(binary).reshape(-1, 2)
+    xs, ys = xy[:, 0], xy[:, 1]
+    lab = labels[ys, xs]
+    mask = binary
+    if len(keep) < n - 1:  # clear the rejected components' pixels
+        rejected = np.ones(n, bool)
+        rejected[keep] = False
+        out = rejected[lab]
+        mask[ys[out], xs[out]] = 0
+    # Intensity-weighted centroids over each component's pixels.
+    weight = hp[ys, xs].astype(np.float64) - (thresh - 1.0)
     sw = np.bincount(lab, weights=weight, minlength=n)
-    su = np.bincount(lab, weights=weight * (idx % width), minlength=n)
-    sv = np.bincount(lab, weights=weight * (idx // width), minlength=n)
+    su = np.bincount(lab, weights=weight * xs, minlength=n)
+    sv = np.bincount(lab, weights=weight * ys, minlength=n)
     centres = np.stack([su[keep] / sw[keep], sv[keep] / sw[keep]], axis=1).astype(np.float32)
     radius = float(np.sqrt(np.median(area[good]) / np.pi)) if good.any() else 0.0
     return MarkerDetection(centres, mask, radius)

@@ -14,6 +14,14 @@ Two tests, over a short window of frames (DESIGN.md §4):
   show a slipping rim. It flags partial slip when the object's motion is too small or
   unobservable for the rate test (e.g. sliding along a line that leaves the image).
 
+Two optional refinements (off by default; measured on simulated episodes of seeds
+1000-1004, disjoint from the held-out evaluation seeds, see :class:`SlipConfig`):
+``confirm_frames`` > 1 reports a change of state only once the per-frame tests have
+agreed on it that many frames in a row (no one-frame flicker), and ``growth_stick``
+overrules a partial-slip call while the contact markers' displacements all keep growing
+in proportion (:func:`~tacdex.perception.marker_growth.growth_fraction`), the mark of a
+contact that still sticks.
+
 :class:`SlipDetector` keeps the short history a sequence needs; call :meth:`reset`
 between episodes. Without markers (a gel without a marker grid) the state is stick with
 zero confidence whenever there is contact.
@@ -29,6 +37,7 @@ import numpy as np
 
 from tacdex.errors import ConfigError
 from tacdex.perception.contact import ContactEstimate
+from tacdex.perception.marker_growth import growth_fraction
 from tacdex.perception.markers import MarkerTrack
 from tacdex.sim.frame import SlipState
 
@@ -53,12 +62,23 @@ class SlipConfig:
         hold_slip: keep a detected slip (as partial) while the contact keeps moving.
         confirm_frames: a change between stick, partial and gross is reported once the
             per-frame test has given the new state this many frames in a row (1 reports
-            every change at once; contact made or lost is always reported at once).
+            every change at once; contact made or lost is always reported at once). On
+            seeds 1000-1004, 2 raises per-frame accuracy from 0.800 to 0.808 but flags
+            partial before gross slip in 45 instead of 47 of 52 events.
         increment_fraction: partial slip when fewer core markers than this fraction kept up
             with the fastest ones over the window (0 disables this test).
         entering_fraction: while sliding, a larger share of fresh gel entering the contact
             per frame keeps a stick region (partial slip); below it slip is gross.
         min_markers: fewest contact markers for a confident estimate.
+        growth_stick: the residual and increment tests' partial slip is overruled (stick)
+            while at least this share of the displaced contact markers keeps growing with
+            the most displaced ones (None: never overruled, the default). On simulated
+            episodes (seeds 1000-1004) 1.0 raises per-frame accuracy from 0.80 to 0.83 but
+            flags partial slip before gross slip in 0.79 instead of 0.90 of the events:
+            the early flags it removes are the premature ones.
+        growth_ratio: a marker keeps growing when its relative displacement growth over
+            the window is at least this fraction of the reference markers'.
+        growth_min_px: markers displaced less than this (px) are left out of that test.
     """
 
     window: int = 3
@@ -75,14 +95,17 @@ class SlipConfig:
     increment_fraction: float = 0.5
     hold_slip: bool = True
     min_markers: int = 4
-    confirm_frames: int = 2
+    confirm_frames: int = 1
+    growth_stick: float | None = None
+    growth_ratio: float = 0.7
+    growth_min_px: float = 1.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.window, int) and 1 <= self.window <= 30):
             raise ConfigError("window", self.window, "an integer in [1, 30]")
         if not (isinstance(self.max_window, int) and self.window <= self.max_window <= 60):
             raise ConfigError("max_window", self.max_window, f"an integer in [{self.window}, 60]")
-        for name in ("min_motion_px", "residual_px", "min_shear_px", "erode_px"):
+        for name in ("min_motion_px", "residual_px", "min_shear_px", "erode_px", "growth_min_px"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(name, v, "a finite number >= 0 (px)")
@@ -90,6 +113,14 @@ class SlipConfig:
             v = getattr(self, name)
             if not (0 < v < 1):
                 raise ConfigError(name, v, "a fraction in (0, 1)")
+        for name in ("growth_stick", "growth_ratio"):
+            v = getattr(self, name)
+            if v is None and name == "growth_stick":
+                continue
+            if not (isinstance(v, int | float) and 0 < v <= 1):
+                raise ConfigError(
+                    name, v, "a fraction in (0, 1]" + (" or None" if name == "growth_stick" else "")
+                )
         for name in ("min_residual_markers", "min_markers", "confirm_frames"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
@@ -111,6 +142,8 @@ class SlipEstimate:
         follow_ratio: the stuck markers' motion over the imprint's motion (1 stick, 0 gross).
         entering_fraction: share of the contact swept anew per frame while sliding.
         n_residual: contact markers above the residual threshold.
+        growth_fraction: share of the displaced contact markers whose displacement keeps
+            growing with the most displaced ones' over ``window`` frames (NaN if untested).
         flow_mean_px, flow_max_px: mean and largest marker displacement from the reference
             over the contact markers (px).
         displacement_px: M x 2 marker displacement field from the reference (px), or None.
@@ -126,6 +159,7 @@ class SlipEstimate:
     n_residual: int = 0
     follow_ratio: float = float("nan")
     entering_fraction: float = float("nan")
+    growth_fraction: float = float("nan")
     flow_mean_px: float = 0.0
     flow_max_px: float = 0.0
     displacement_px: np.ndarray | None = field(default=None, repr=False)
@@ -262,6 +296,14 @@ class SlipDetector:
         ):
             back += 1
         old = self._hist[-1 - back]
+        est.growth_fraction = growth_fraction(
+            track,
+            inside,
+            self._hist[-1 - min(cfg.window, len(self._hist) - 1)].markers,
+            cfg.growth_ratio,
+            cfg.growth_min_px,
+            cfg.min_markers,
+        )
         if old.markers is None or old.markers.shape != snap.markers.shape:
             return est
         # presumed stick region: the region eroded past the shaded skirt (a face's flat
@@ -322,9 +364,10 @@ class SlipDetector:
             else:
                 est.state = SlipState.PARTIAL
             margin = 1.0 - ratio / cfg.gross_ratio
-        elif (frac < cfg.stick_fraction and est.n_residual >= cfg.min_residual_markers) or (
-            top >= cfg.min_motion_px and inc_frac < cfg.increment_fraction
-        ):
+        elif (
+            (frac < cfg.stick_fraction and est.n_residual >= cfg.min_residual_markers)
+            or (top >= cfg.min_motion_px and inc_frac < cfg.increment_fraction)
+        ) and not (cfg.growth_stick is not None and est.growth_fraction >= cfg.growth_stick):
             est.state = SlipState.PARTIAL
             margin = 1.0 - frac / cfg.stick_fraction
         elif cfg.hold_slip and self._last >= SlipState.PARTIAL and obj_motion >= cfg.min_motion_px:

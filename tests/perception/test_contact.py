@@ -151,10 +151,19 @@ def test_pyramid_coarse_fill_matches_the_full_scale_definition(yaw):
     fast = det.difference(f.rgb, f.rgb_ref, mask)
     slow = _full_scale_difference(det, f.rgb, f.rgb_ref, mask)
     peak = float(slow.max())
-    assert np.max(np.abs(fast - slow)) <= 0.05 * peak
+    assert np.max(np.abs(fast - slow)) <= 0.01 * peak
     region_fast, _ = det.region(fast)
     region_slow, _ = det.region(slow)
     assert iou(region_fast > 0, region_slow > 0) >= 0.95
     est = det.estimate(f.rgb, f.rgb_ref, f.mm_per_px, mask)
     da, do = line_errors(est.line.angle_rad, est.line.offset_m, *f.contact_line[:2])
     assert math.degrees(da) <= 1.0 and do <= 0.2e-3
+
+
+@pytest.mark.parametrize("n", [1, 2, 11, 3811])
+def test_partial_sort_quantile_equals_numpy_percentile(n):
+    from tacdex.perception.contact import _quantile
+
+    a = np.random.default_rng(n).random(n).astype(np.float32)
+    for q in (0.5, 0.9):
+        assert _quantile(a, q) == pytest.approx(float(np.percentile(a, 100 * q)), abs=1e-6)

@@ -137,7 +137,7 @@ def test_confirmation_removes_one_frame_flicker_and_keeps_the_truth():
     frames = render_scripted(sc, gelslim3(), ImageOptions.noisy(), seed=4)
     truth = np.array([f.slip_state for f in frames])
     preds = {}
-    for k in (1, 2):
+    for k in (1, 2):  # every per-frame decision; two frames to confirm a change
         est = OpenCVEstimator(slip=SlipConfig(confirm_frames=k))
         preds[k] = np.array([int(est.estimate(f).slip.state) for f in frames])
     runs = _runs(preds[2])
@@ -153,3 +153,72 @@ def test_confirmation_removes_one_frame_flicker_and_keeps_the_truth():
 def test_confirm_frames_is_validated():
     with pytest.raises(ValueError, match="confirm_frames"):
         SlipConfig(confirm_frames=0)
+
+
+def _growth(scenario: ScriptedPress) -> tuple[np.ndarray, np.ndarray]:
+    frames = render_scripted(scenario, gelslim3(), ImageOptions.noisy(), seed=1)
+    est = OpenCVEstimator()
+    g = np.array([est.estimate(f).slip.growth_fraction for f in frames])
+    return g, np.array([f.slip_state for f in frames])
+
+
+def test_growth_fraction_follows_the_true_stick_region():
+    """Sticking markers' displacements grow in proportion (a fixed share of the object's
+    motion, whatever the gel's smoothing); once the rim slips, part of them stop."""
+    slide = ScriptedPress(
+        "sphere",
+        (20.0,),
+        (0.0, 0.0, 0.0),
+        press_m=0.8e-3,
+        slide_m=(0.004, 0.0),
+        frames=30,
+        approach_frames=6,
+    )
+    g, truth = _growth(slide)
+    ok = np.isfinite(g)
+    assert np.mean(g[ok & (truth == SlipState.STICK)]) >= 0.95
+    assert np.mean(g[ok & (truth >= SlipState.PARTIAL)]) <= 0.9
+    # a short slide under high friction: every point sticks, the markers keep growing
+    stuck = ScriptedPress(
+        "box",
+        (30.0, 20.0, 20.0),
+        (math.pi / 4, 0.0, 0.5),
+        press_m=0.7e-3,
+        slide_m=(0.0008, 0.0),
+        friction=0.9,
+        frames=30,
+        approach_frames=6,
+    )
+    g, truth = _growth(stuck)
+    assert np.all(truth <= SlipState.STICK) and np.isfinite(g).sum() >= 10
+    assert np.mean(g[np.isfinite(g)]) >= 0.9
+
+
+@pytest.mark.parametrize("value", [0.0, 1.5, float("nan")])
+def test_growth_settings_are_validated(value):
+    with pytest.raises(ValueError, match="growth_stick"):
+        SlipConfig(growth_stick=value)
+    with pytest.raises(ValueError, match="growth_ratio"):
+        SlipConfig(growth_ratio=value)
+
+
+def test_growth_fraction_closed_form():
+    """Markers displaced by alpha_i x D(t) (any smoothing factors alpha_i) all grow in
+    proportion; markers frozen at their displacement (a friction limit) do not."""
+    from tacdex.perception.marker_growth import growth_fraction
+    from tacdex.perception.markers import MarkerTrack
+
+    rng = np.random.default_rng(2)
+    ref = rng.uniform(50, 250, (40, 2)).astype(np.float32)
+    alpha = rng.uniform(0.4, 1.0, (40, 1))
+    direction = np.array([[0.8, 0.6]])
+    old = ref + alpha * 3.0 * direction
+    now = ref + alpha * 4.0 * direction
+    frozen = np.arange(40) < 10
+    now[frozen] = old[frozen]
+    inside = np.ones(40, bool)
+    track = MarkerTrack(ref, now.astype(np.float32), np.ones(40, bool))
+    assert growth_fraction(track, inside, old.astype(np.float32)) == pytest.approx(0.75)
+    stuck = MarkerTrack(ref, (ref + alpha * 4.0 * direction).astype(np.float32), inside)
+    assert growth_fraction(stuck, inside, old.astype(np.float32)) == 1.0
+    assert math.isnan(growth_fraction(stuck, inside, None))
