@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 
 from tacdex.sim.frame import SlipState
@@ -65,25 +64,28 @@ def _line_through(shape: Shape, X_SO: np.ndarray) -> tuple[np.ndarray, np.ndarra
 def contact_line(
     shape: Shape,
     X_SO: np.ndarray,
-    contact: np.ndarray,
-    origin_px: tuple[int, int],
-    centre_px: tuple[float, float],
+    rows: np.ndarray,
+    cols: np.ndarray,
     m_per_px: float,
 ) -> np.ndarray:
     """True contact line (angle_rad, offset_m, length_m) in S, NaN where not line-like.
 
-    ``contact`` is the contact mask of an image region whose top-left pixel is
-    ``origin_px`` = (u0, v0); ``centre_px`` = (u, v) of the sensor origin.
+    ``rows``, ``cols`` are the image rows and columns of the contact pixels.
     """
     nan = np.full(3, np.nan)
+    n = len(rows)
+    if n < 3:
+        return nan
     line = _line_through(shape, X_SO)
     if line is None:
         return nan
-    mom = cv2.moments(contact.view(np.uint8), binaryImage=True)
-    if mom["m00"] < 3:
-        return nan
-    # Principal variances of the contact region from its central second moments (px^2).
-    suu, svv, suv = (mom[k] / mom["m00"] for k in ("mu20", "mu02", "mu11"))
+    # Principal variances of the contact region from its second moments (px^2).
+    u = cols.astype(np.float64)
+    v = rows.astype(np.float64)
+    mu, mv = u.mean(), v.mean()
+    u -= mu
+    v -= mv
+    suu, svv, suv = float(u @ u) / n, float(v @ v) / n, float(u @ v) / n
     mid, rad = 0.5 * (suu + svv), math.hypot(0.5 * (suu - svv), suv)
     lo, hi = mid - rad, mid + rad
     if hi <= 0 or (lo > 1e-12 and math.sqrt(hi / lo) < LINE_ASPECT):
@@ -91,8 +93,5 @@ def contact_line(
     p0, d = line
     theta = wrap_line_angle(math.atan2(d[1], d[0]))
     normal = np.array([-math.sin(theta), math.cos(theta)])
-    v, u = np.nonzero(contact)
-    s = (u + (origin_px[0] - centre_px[0])) * math.cos(theta) + (
-        v + (origin_px[1] - centre_px[1])
-    ) * math.sin(theta)
+    s = u * math.cos(theta) + v * math.sin(theta)
     return np.array([theta, float(normal @ p0), float(s.max() - s.min() + 1.0) * m_per_px])

@@ -22,18 +22,29 @@ def gaussian(img: np.ndarray, sigma_px: float) -> np.ndarray:
     variance 1 in its input's pixels), finish the blur there and come back up the pyramid:
     within a few percent of the peak for the smooth fields blurred here, and 5-10x faster.
     """
+    coarse = _coarse_blur(img, sigma_px)
+    if coarse is None:
+        k = int(2 * round(3 * sigma_px) + 1)
+        return cv2.GaussianBlur(img, (k, k), sigma_px, borderType=cv2.BORDER_REPLICATE)
+    return _pyramid_up(coarse, img.shape[:2])
+
+
+def _coarse_blur(img: np.ndarray, sigma_px: float) -> np.ndarray | None:
+    """The blur of ``img`` two pyramid levels down, or None where the kernel is too narrow."""
     h, w = img.shape[:2]
     # pyrDown twice and pyrUp twice each add a variance of 1 + 4 (input pixels^2).
     rest = sigma_px**2 - 10.0
     if rest < 16.0 or min(h, w) < 16:
-        k = int(2 * round(3 * sigma_px) + 1)
-        return cv2.GaussianBlur(img, (k, k), sigma_px, borderType=cv2.BORDER_REPLICATE)
-    small = cv2.pyrDown(
-        cv2.pyrDown(img, borderType=cv2.BORDER_REPLICATE), borderType=cv2.BORDER_REPLICATE
-    )
+        return None
+    b = cv2.BORDER_REPLICATE
+    small = cv2.pyrDown(cv2.pyrDown(img, borderType=b), borderType=b)
     s = np.sqrt(rest) / 4.0
     k = int(2 * round(3 * s) + 1)
-    small = cv2.GaussianBlur(small, (k, k), s, borderType=cv2.BORDER_REPLICATE)
+    return cv2.GaussianBlur(small, (k, k), s, borderType=b)
+
+
+def _pyramid_up(small: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    h, w = shape
     mid = cv2.pyrUp(small, dstsize=((w + 1) // 2, (h + 1) // 2))
     return cv2.pyrUp(mid, dstsize=(w, h))
 
@@ -62,12 +73,20 @@ def spread(
 
     Inside ``mask`` the field is kept as is; outside it is G*u / max(G*mask, floor): the
     kernel's normalised extrapolation, fading as the mask's influence does. Returns the
-    spread (fx, fy), same shapes (float32). The three channels are blurred in one pass.
+    spread (fx, fy), same shapes (float32). The ratio is formed on the blur's coarse grid
+    (it is as smooth as the blur) and only the two field channels come back up.
     """
-    blurred = gaussian(cv2.merge([ux, uy, mask.astype(np.float32)]), sigma_px)
-    inv = 1.0 / np.maximum(blurred[..., 2], np.float32(floor))
-    fx = blurred[..., 0] * inv
-    fy = blurred[..., 1] * inv
+    stack = cv2.merge([ux, uy, mask.astype(np.float32)])
+    coarse = _coarse_blur(stack, sigma_px)
+    if coarse is None:
+        k = int(2 * round(3 * sigma_px) + 1)
+        coarse = cv2.GaussianBlur(stack, (k, k), sigma_px, borderType=cv2.BORDER_REPLICATE)
+    inv = 1.0 / np.maximum(coarse[..., 2:3], np.float32(floor))
+    field = np.ascontiguousarray(coarse[..., :2] * inv)
+    if field.shape[:2] != mask.shape:
+        field = _pyramid_up(field, mask.shape)
+    fx = np.ascontiguousarray(field[..., 0])
+    fy = np.ascontiguousarray(field[..., 1])
     np.copyto(fx, ux, where=mask)
     np.copyto(fy, uy, where=mask)
     return fx, fy

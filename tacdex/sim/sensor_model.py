@@ -65,7 +65,6 @@ class GelSlimModel:
         self.x_m = ((np.arange(W) - (W - 1) / 2) * self.m_per_px).astype(np.float32)
         self.y_m = ((np.arange(H) - (H - 1) / 2) * self.m_per_px).astype(np.float32)
         self.sigma_px = cfg.kernel_sigma_mm / cfg.mm_per_px
-        self._centre_px = ((W - 1) / 2, (H - 1) / 2)
         self._reach = gel.kernel_radius_px(self.sigma_px) + 2
         rng = np.random.default_rng(seed)
         self.effects = ImageEffects(cfg.shape, len(cfg.lights), self.options, rng)
@@ -258,9 +257,7 @@ class GelSlimModel:
             shear_force = sh.force_n
             n_contact, n_slip = len(idx), int(np.count_nonzero(sh.slip))
             if n_contact:
-                line = contact_line(
-                    shape, X_SO, contact, (cs.start, rs.start), self._centre_px, self.m_per_px
-                )
+                line = contact_line(shape, X_SO, rows, cols, self.m_per_px)
         return TactileFrame(
             rgb=self.effects.add_noise(rgb),
             rgb_ref=self.rgb_ref,
