@@ -301,7 +301,7 @@ def register(sub) -> None:
     s.set_defaults(func=cmd_study)
 
     r = psub.add_parser("train-lms", help="train the LMS classifier on MIQP solutions")
-    r.add_argument("--samples", type=int, default=500)
+    r.add_argument("--samples", type=int, default=400)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--workers", type=int, default=1, help="processes for the MIQP labels")
     r.add_argument(
