@@ -12,6 +12,7 @@ import ctypes
 import importlib
 import os
 import sys
+from collections.abc import Callable
 
 from tacdex.errors import TacdexError
 
@@ -67,9 +68,8 @@ def quiet_import_pybullet() -> None:
         os.close(saved)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``tacdex`` console script; returns the process exit code."""
-    parser = build_parser()
+def dispatch(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
+    """Parse ``argv``, run the chosen command; tacdex errors print and give exit code 2."""
     args = parser.parse_args(argv)
     quiet_import_pybullet()
     try:
@@ -77,6 +77,22 @@ def main(argv: list[str] | None = None) -> int:
     except TacdexError as exc:
         print(f"tacdex {args.command}: error: {exc}", file=sys.stderr)
         return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``tacdex`` console script; returns the process exit code."""
+    return dispatch(build_parser(), argv)
+
+
+def standalone_main(
+    register: Callable[[argparse._SubParsersAction], None], argv: list[str] | None = None
+) -> int:
+    """Entry of one command module run on its own (``python -m ...``, ``torchrun -m ...``)."""
+    parser = argparse.ArgumentParser(prog="tacdex")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    register(sub)
+    return dispatch(parser, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

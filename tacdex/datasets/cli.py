@@ -186,18 +186,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``dataset`` subcommands standalone (``python -m tacdex.datasets.cli ...``)."""
-    from tacdex.errors import TacdexError
+    from tacdex.cli import standalone_main
 
-    parser = argparse.ArgumentParser(prog="tacdex")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
-    register(sub)
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except TacdexError as exc:
-        print(f"tacdex {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    return standalone_main(register, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -95,17 +95,9 @@ def run_train(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry (``python -m tacdex.perception.cnn.cli train ...``, torchrun)."""
-    from tacdex.errors import TacdexError
+    from tacdex.cli import standalone_main
 
-    parser = argparse.ArgumentParser(prog="tacdex")
-    sub = parser.add_subparsers(dest="command", required=True)
-    register(sub)
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except TacdexError as exc:
-        print(f"tacdex {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    return standalone_main(register, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover
