@@ -12,7 +12,6 @@ sequences: call :meth:`Estimator.reset` between episodes.
 
 from __future__ import annotations
 
-import math
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -21,7 +20,7 @@ import numpy as np
 
 from tacdex.errors import InputError
 from tacdex.perception.contact import ContactConfig, ContactDetector, ContactEstimate
-from tacdex.perception.io import validate_mm_per_px, validate_pair
+from tacdex.perception.io import validate_inputs
 from tacdex.perception.markers import (
     MarkerDetectorConfig,
     MarkerTrack,
@@ -159,10 +158,7 @@ class OpenCVEstimator(Estimator):
         t_s: float = 0.0,
     ) -> Estimate:
         """See :meth:`Estimator.estimate_images`; ``markers_px`` (M x 2, u v) skips detection."""
-        rgb, rgb_ref = validate_pair(rgb, rgb_ref)
-        mm_per_px = validate_mm_per_px(mm_per_px)
-        if not math.isfinite(float(t_s)):
-            raise InputError(f"t_s must be finite, got {t_s}")
+        rgb, rgb_ref, mm_per_px = validate_inputs(rgb, rgb_ref, mm_per_px, t_s)
         lat: dict[str, float] = {}
         t0 = time.perf_counter()
         tracker = self._tracker_for(rgb_ref)

@@ -7,6 +7,7 @@ data, wrong shape) instead of returning ``None`` as OpenCV does.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -65,6 +66,20 @@ def validate_mm_per_px(mm_per_px: object) -> float:
     if not np.isfinite(value) or value <= 0:
         raise InputError(f"mm_per_px must be finite and > 0, got {value}")
     return value
+
+
+def validate_inputs(
+    rgb: object, rgb_ref: object, mm_per_px: object, t_s: object
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Check everything an estimator takes: the image pair, the scale and the time stamp (s).
+
+    Returns the validated ``(rgb, rgb_ref, mm_per_px)``.
+    """
+    rgb, rgb_ref = validate_pair(rgb, rgb_ref)
+    scale = validate_mm_per_px(mm_per_px)
+    if not math.isfinite(float(t_s)):  # type: ignore[arg-type]
+        raise InputError(f"t_s must be finite, got {t_s}")
+    return rgb, rgb_ref, scale
 
 
 def read_image(path: str | Path) -> np.ndarray:

@@ -42,7 +42,7 @@ from tacdex.perception.cnn.preprocess import (
 from tacdex.perception.cnn.refine import LineRefiner
 from tacdex.perception.contact import ContactEstimate, EllipseEstimate, LineEstimate
 from tacdex.perception.estimator import Estimate, Estimator
-from tacdex.perception.io import validate_mm_per_px, validate_pair
+from tacdex.perception.io import validate_inputs, validate_mm_per_px, validate_pair
 from tacdex.perception.markers import (
     MarkerTrack,
     MarkerTracker,
@@ -260,10 +260,7 @@ class CNNEstimator(Estimator):
         t_s: float = 0.0,
     ) -> Estimate:
         """See :meth:`Estimator.estimate_images`; ``markers_px`` (M x 2, u v) skips detection."""
-        rgb, rgb_ref = validate_pair(rgb, rgb_ref)
-        mm_per_px = validate_mm_per_px(mm_per_px)
-        if not math.isfinite(float(t_s)):
-            raise InputError(f"t_s must be finite, got {t_s}")
+        rgb, rgb_ref, mm_per_px = validate_inputs(rgb, rgb_ref, mm_per_px, t_s)
         t0 = time.perf_counter()
         self._marker_mask = None
         track = self._track(rgb, rgb_ref, markers_px)
