@@ -19,7 +19,8 @@ def _check_positive(name: str, value: float) -> None:
         raise ConfigError(name, value, "a finite number > 0")
 
 
-def _check_range(name: str, value: float, lo: float, hi: float) -> None:
+def check_range(name: str, value: float, lo: float, hi: float) -> None:
+    """Raise :class:`ConfigError` unless ``value`` is a finite number in [lo, hi]."""
     if not (isinstance(value, int | float) and math.isfinite(value) and lo <= value <= hi):
         raise ConfigError(name, value, f"a finite number in [{lo}, {hi}]")
 
@@ -131,8 +132,8 @@ class SensorConfig:
             raise ConfigError("background_rgb", self.background_rgb, "three numbers in [0, 255]")
         if not self.lights:
             raise ConfigError("lights", self.lights, "at least one Light")
-        _check_range("shading_gain", self.shading_gain, 0.0, 10.0)
-        _check_range("marker_darkness", self.marker_darkness, 0.0, 1.0)
+        check_range("shading_gain", self.shading_gain, 0.0, 10.0)
+        check_range("marker_darkness", self.marker_darkness, 0.0, 1.0)
 
     @property
     def m_per_px(self) -> float:
@@ -207,10 +208,10 @@ class ImageOptions:
     light_jitter: float = 0.0
 
     def __post_init__(self) -> None:
-        _check_range("noise_std", self.noise_std, 0.0, 100.0)
-        _check_range("vignetting", self.vignetting, 0.0, 0.95)
-        _check_range("light_gradient", self.light_gradient, 0.0, 0.9)
-        _check_range("light_jitter", self.light_jitter, 0.0, 0.9)
+        check_range("noise_std", self.noise_std, 0.0, 100.0)
+        check_range("vignetting", self.vignetting, 0.0, 0.95)
+        check_range("light_gradient", self.light_gradient, 0.0, 0.9)
+        check_range("light_jitter", self.light_jitter, 0.0, 0.9)
 
     @classmethod
     def noisy(cls) -> ImageOptions:

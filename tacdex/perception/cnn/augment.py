@@ -27,13 +27,9 @@ import cv2
 import numpy as np
 
 from tacdex.errors import ConfigError
+from tacdex.sim.config import check_range
 
 _PAD = 32
-
-
-def _check(name: str, value: float, lo: float, hi: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and lo <= value <= hi):
-        raise ConfigError(name, value, f"a number in [{lo}, {hi}]")
 
 
 @dataclass(frozen=True)
@@ -67,12 +63,12 @@ class AugmentConfig:
     hide_fraction_max: float = 0.25
 
     def __post_init__(self) -> None:
-        _check("noise_std_max", self.noise_std_max, 0.0, 64.0)
-        _check("gain_jitter", self.gain_jitter, 0.0, 0.9)
-        _check("gradient_max", self.gradient_max, 0.0, 0.9)
-        _check("vignetting_max", self.vignetting_max, 0.0, 0.95)
-        _check("blur_sigma_max", self.blur_sigma_max, 0.0, 10.0)
-        _check("zoom_max", self.zoom_max, 0.0, 0.5)
+        check_range("noise_std_max", self.noise_std_max, 0.0, 64.0)
+        check_range("gain_jitter", self.gain_jitter, 0.0, 0.9)
+        check_range("gradient_max", self.gradient_max, 0.0, 0.9)
+        check_range("vignetting_max", self.vignetting_max, 0.0, 0.95)
+        check_range("blur_sigma_max", self.blur_sigma_max, 0.0, 10.0)
+        check_range("zoom_max", self.zoom_max, 0.0, 0.5)
         for name in (
             "blur_prob",
             "jpeg_prob",
@@ -80,7 +76,7 @@ class AugmentConfig:
             "hide_prob",
             "hide_fraction_max",
         ):
-            _check(name, getattr(self, name), 0.0, 1.0)
+            check_range(name, getattr(self, name), 0.0, 1.0)
         if not (isinstance(self.jpeg_quality_min, int) and 5 <= self.jpeg_quality_min <= 100):
             raise ConfigError("jpeg_quality_min", self.jpeg_quality_min, "an integer in [5, 100]")
 
@@ -227,7 +223,7 @@ def hide_markers(
     Each chosen marker's disc (``radius_px``) is filled with a median-filtered version of
     the image, which removes the dark dot but keeps the shading around it.
     """
-    _check("fraction", fraction, 0.0, 1.0)
+    check_range("fraction", fraction, 0.0, 1.0)
     pts = np.asarray(markers_px, np.float64).reshape(-1, 2)
     chosen = pts[rng.random(len(pts)) < fraction]
     if len(chosen) == 0:
