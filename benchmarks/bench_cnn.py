@@ -8,8 +8,10 @@ and scale only), once as rendered and once under the ``--hard`` corruption
 (:func:`tacdex.perception.cnn.augment.harden_frames`: strong noise, uneven light, blur,
 JPEG, 15 % of the markers painted out in every frame), and prints one JSON object: line
 angle / offset errors, slip accuracy, the fraction of gross-slip events flagged as partial
-slip first, per-frame latency at batch 1 on one thread, and batched contact throughput;
-ratios are CNN / OpenCV.
+slip first, per-frame latency at batch 1 on one thread (wall and CPU time of the calling
+thread: the CPU figure is the one that does not grow when other jobs share the machine),
+and batched throughput on one thread: contact only (``estimate_contacts``) and contact plus
+slip (``estimate_sequence``, the ``dataset process`` path); ratios are CNN / OpenCV.
 """
 
 from __future__ import annotations
@@ -33,16 +35,17 @@ from tacdex.sim.frame import SlipState, TactileFrame
 
 def run(estimator, episodes: list[list[TactileFrame]]) -> dict[str, object]:
     """Accuracy figures of one estimator over rendered episodes."""
-    ang, off, lat, stages = [], [], [], {}
+    ang, off, lat, cpu, stages = [], [], [], [], {}
     conf = np.zeros((4, 4), np.int64)
     events = early = missed = line_frames = 0
     for frames in episodes:
         estimator.reset()
         pred = []
         for f in frames:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             e = estimator.estimate(f)
             lat.append((time.perf_counter() - t0) * 1e3)
+            cpu.append((time.thread_time() - c0) * 1e3)
             for k, v in e.latency_ms.items():
                 stages.setdefault(k, []).append(v)
             truth = np.asarray(f.contact_line)
@@ -79,6 +82,7 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> dict[str, object]:
         "gross_events": events,
         "slip_confusion_rows_truth": conf.tolist(),
         "latency_ms_median": float(np.median(lat)),
+        "latency_cpu_ms_median": float(np.median(cpu)),
         "latency_ms_median_by_stage": {k: float(np.median(v)) for k, v in stages.items()},
     }
 
@@ -117,15 +121,22 @@ def main(argv: list[str] | None = None) -> int:
             ),
             "slip_accuracy": _ratio(c["slip_accuracy"], o["slip_accuracy"]),
             "latency": _ratio(c["latency_ms_median"], o["latency_ms_median"]),
+            "latency_cpu": _ratio(c["latency_cpu_ms_median"], o["latency_cpu_ms_median"]),
         }
         out[name] = res
-    # batched contact throughput (the dataset-processing path), one thread
-    frames = [f.rgb for eps in normal[:4] for f in eps]
-    ref, mm = normal[0][0].rgb_ref, normal[0][0].mm_per_px
-    cnn.estimate_contacts(frames[:8], ref, mm)
-    t0 = time.perf_counter()
-    cnn.estimate_contacts(frames, ref, mm)
-    out["cnn_batched_contact_frames_per_s"] = len(frames) / (time.perf_counter() - t0)
+    # batched throughput (the dataset-processing path), one thread, CPU time
+    eps = normal[:4]
+    ref, mm = eps[0][0].rgb_ref, eps[0][0].mm_per_px
+    cnn.estimate_contacts([f.rgb for f in eps[0][:8]], ref, mm)
+    n_frames = sum(map(len, eps))
+    c0 = time.thread_time()
+    for e in eps:
+        cnn.estimate_contacts([f.rgb for f in e], e[0].rgb_ref, mm)
+    out["cnn_batched_contact_frames_per_s"] = n_frames / (time.thread_time() - c0)
+    c0 = time.thread_time()
+    for e in eps:
+        cnn.estimate_sequence([f.rgb for f in e], e[0].rgb_ref, mm, [f.t_s for f in e])
+    out["cnn_batched_sequence_frames_per_s"] = n_frames / (time.thread_time() - c0)
     json.dump(out, sys.stdout, indent=1)
     print()
     return 0

@@ -1,11 +1,14 @@
 """Benchmark the live tactile loop; prints one JSON object.
 
-One control tick = the physics steps of one sensor period (240 / 90 Hz) + two GelSlim frames
+The loop runs at two rates: a control tick per physics step (240 Hz: plan interpolation,
+both palm commands, one pybullet step) and, every sensor period (90 Hz), two GelSlim frames
 rendered + the OpenCV estimators and the object belief on both + the contact-state
-controller (QP1 + QP2) for two palms. Measured on a box held between two squeezing palms
-(both gels in contact: the expensive case), per stage, for the default reduced-resolution
-sensor (``sensor_scale`` 2) and, as the baseline in the same run, the full 427 x 320 px
-GelSlim (``sensor_scale`` 1). Also the end-to-end ``loop_hz`` of one default pull run.
+controller (QP1 + QP2). Measured (1) per sensor frame and stage on a box held between two
+squeezing palms (both gels in contact: the expensive case), for the default
+reduced-resolution sensor (``sensor_scale`` 2) and, as the baseline in the same run, the full
+427 x 320 px GelSlim (``sensor_scale`` 1); (2) end to end on the default ``pull`` (one palm)
+and ``grasp`` (two palms) runs: ``loop_hz`` (control ticks per wall second), ``frame_hz``
+and the fraction of wall time per stage.
 
 Usage: python benchmarks/bench_loop.py [--ticks N] [--seed S] [--no-run]
 """
@@ -82,7 +85,7 @@ def bench_ticks(sensor_scale: int, ticks: int, seed: int) -> dict[str, object]:
         "sensor_px": list(cfg.sensor.shape),
         "stage_median_ms": {k: round(float(np.median(v)) * 1e3, 3) for k, v in stages.items()},
         "tick_median_ms": round(med * 1e3, 3),
-        "loop_hz": round(1.0 / med, 2),
+        "frame_hz": round(1.0 / med, 2),
         "real_time_factor": round((1.0 / cfg.sensor_hz) / med, 3),
         "controller_ok": int(ctrl.counts["ok"]),
     }
@@ -92,7 +95,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=60)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--no-run", action="store_true", help="skip the end-to-end pull run")
+    parser.add_argument(
+        "--no-run", action="store_true", help="skip the end-to-end pull and grasp runs"
+    )
     args = parser.parse_args()
     from tacdex.cli import quiet_import_pybullet
 
@@ -108,13 +113,17 @@ def main() -> None:
     if not args.no_run:
         from tacdex.control.trials import run_one
 
-        r = run_one("pull", "tactile", args.seed)
-        out["pull_run"] = {
-            "loop_hz": round(r.loop_hz, 2),
-            "real_time_factor": round(r.sim_time_s / r.wall_s, 3),
-            "success": r.success,
-            "pos_err_mm": round(r.pos_err_m * 1e3, 3),
-        }
+        for primitive in ("pull", "grasp"):
+            r = run_one(primitive, "tactile", args.seed)
+            out[f"{primitive}_run"] = {
+                "loop_hz": round(r.loop_hz, 2),
+                "frame_hz": round(r.frames / r.wall_s, 2),
+                "real_time_factor": round(r.sim_time_s / r.wall_s, 3),
+                "wall_s": round(r.wall_s, 3),
+                "time_fraction": {k: round(v, 3) for k, v in r.time_fraction.items()},
+                "success": r.success,
+                "pos_err_mm": round(r.pos_err_m * 1e3, 3),
+            }
     out["note"] = "one process, single-threaded numpy/OpenCV; machine load affects figures"
     print(json.dumps(out))
 

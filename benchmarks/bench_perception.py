@@ -1,9 +1,11 @@
 """Latency of the perception estimators per frame on one core; prints one JSON object.
 
 Frames: a simulated GelSlim 3.0 sequence (427 x 320 px, ~590 markers, noisy image
-options), a box edge pressed and slid. Each stage is timed over every frame, repeated; the
-baseline, measured in the same run on the same frames, is ``cv2.SimpleBlobDetector`` for
-marker detection (the common choice in GelSight code).
+options), a box edge pressed and slid. Each stage is timed over every frame, repeated
+(``markers``, ``contact`` and ``slip`` are the stages ``tacdex eval`` reports, ``slip``
+with the default learned classifier); the baseline, measured in the same run on the same
+frames, is ``cv2.SimpleBlobDetector`` for marker detection (the common choice in GelSight
+code).
 
     python benchmarks/bench_perception.py [--repeats 5]
 """
@@ -86,6 +88,12 @@ def main() -> None:
         return tracker.track(d.centroids_px)
 
     track_ms = _median_ms(track, dets, args.repeats)
+    tracker.reset()
+
+    def markers_stage(r):  # the estimator's "markers" stage: detection and tracking
+        return tracker.track(detect_markers_with_mask(r).centroids_px)
+
+    markers_ms = _median_ms(markers_stage, rgbs, args.repeats)
     contact = ContactDetector()
     pairs = list(zip(rgbs, dets, strict=True))
     contact_ms = _median_ms(
@@ -103,6 +111,7 @@ def main() -> None:
     stages = {
         "marker_detection": detect,
         "marker_tracking": track_ms,
+        "markers": markers_ms,
         "contact": contact_ms,
         "slip": slip_ms,
         "opencv_estimator_total": total_ms,

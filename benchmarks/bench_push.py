@@ -7,10 +7,13 @@ Prints one JSON object:
 - ``runs``: closed loops on the pybullet plant (h = 0.03 s, N = 35): the straight line at
   0.05 m/s from x0 = [0, 0.05 m, 30 deg, 0] and the 8-track at 0.05 m/s, for FOM, LMS and
   MIQP, with their tracking errors and step-time medians / p95 (wall and thread CPU time);
+  MIQP runs also give the per-step solver statuses and the branch and bound's node counts;
 - ``goals``: each of the issue's goals with the measured figure and whether it is met.
 
-Usage: ``python benchmarks/bench_push.py [--quick] [--controllers fom,lms,miqp]``.
-``--quick`` shortens the MIQP 8-track run to 8 s (the full lap takes ~20 min with SCIP).
+Usage: ``python benchmarks/bench_push.py [--quick] [--controllers fom,lms,miqp]
+[--miqp-solver bnb|scip|gurobi]``. The MIQP uses ``MPCConfig.miqp_solver`` (the branch and
+bound by default); ``--quick`` shortens the MIQP 8-track run to 8 s when the solver is SCIP
+or Gurobi (a full lap takes ~20 min with SCIP).
 """
 
 from __future__ import annotations
@@ -70,11 +73,59 @@ def osqp_single_qp(repeats: int = 400) -> dict:
     }
 
 
+def run_miqp(task) -> dict:
+    """A closed MIQP loop (as ``run_task``) that also records each step's solver figures.
+
+    Adds ``bnb_nodes_median`` / ``_p95`` / ``_max`` (relaxations solved per step) and
+    ``gap_p95`` (the proven relative gap; 0 where closed) to the metrics.
+    """
+    from tacdex.control.pusher_slider.loop import run_closed_loop
+    from tacdex.control.pusher_slider.runner import (
+        make_controller,
+        make_model,
+        make_plant,
+        make_task_reference,
+    )
+
+    model = make_model(task)
+    ref = make_task_reference(task, model)
+    ctrl = make_controller(task, model, ref)
+    nodes: list[float] = []
+    gaps: list[float] = []
+
+    def on_step(k, x, step):
+        if step is not None:
+            nodes.append(float(step.info.get("nodes", np.nan)))
+            gaps.append(float(step.info.get("gap", np.nan)))
+
+    plant = make_plant(task)
+    try:
+        x0 = ref.x0 if task.x0 is None else np.asarray(task.x0, dtype=float)
+        run = run_closed_loop(ctrl, plant, model, ref, x0, on_step=on_step)
+    finally:
+        plant.close()
+    met = {"controller": "miqp", "trajectory": task.trajectory, **run.metrics()}
+    met["miqp_solver"] = ctrl.backend_name
+    met["miqp_mode_steps"] = ctrl.mode_steps
+    n = np.asarray(nodes)
+    g = np.asarray(gaps)
+    if n.size and np.all(np.isfinite(n)):
+        met.update(
+            bnb_nodes_median=float(np.median(n)),
+            bnb_nodes_p95=float(np.percentile(n, 95)),
+            bnb_nodes_max=float(n.max()),
+        )
+    if g.size and np.all(np.isfinite(g)):
+        met["gap_p95"] = float(np.percentile(g, 95))
+    return met
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--controllers", default="fom,lms,miqp")
     ap.add_argument("--plant", default="pybullet", choices=("pybullet", "model"))
+    ap.add_argument("--miqp-solver", default=None, choices=("bnb", "scip", "gurobi"))
     args = ap.parse_args(argv)
     from tacdex.control.pusher_slider.params import MPCConfig
     from tacdex.control.pusher_slider.runner import Task, run_task
@@ -89,13 +140,21 @@ def main(argv: list[str] | None = None) -> int:
         "osqp_single_qp": osqp_single_qp(),
         "runs": {},
     }
-    cfg = MPCConfig()
+    cfg = MPCConfig() if args.miqp_solver is None else MPCConfig(miqp_solver=args.miqp_solver)
+    solver = cfg.miqp_solver
     for ctrl in ctrls:
         for traj in ("line", "eight"):
-            dur = 8.0 if (args.quick and ctrl == "miqp" and traj == "eight") else None
-            task = Task(ctrl, traj, plant=args.plant, cfg=cfg, duration_s=dur)
+            short = args.quick and ctrl == "miqp" and traj == "eight" and solver != "bnb"
+            task = Task(
+                ctrl,
+                traj,
+                plant=args.plant,
+                cfg=cfg,
+                duration_s=8.0 if short else None,
+                miqp_backend=solver,
+            )
             t0 = time.perf_counter()
-            _, met = run_task(task)
+            met = run_miqp(task) if ctrl == "miqp" else run_task(task)[1]
             met["wall_s"] = time.perf_counter() - t0
             out["runs"][f"{ctrl}_{traj}"] = met
             print(

@@ -1,12 +1,19 @@
 """Execute one primitive on the dual-palm world, closed on tactile feedback.
 
-Timeline (simulated time, one control tick per sensor frame): *approach* (palms move from a
-stand-off onto the box; in ``tactile`` / ``oracle`` mode a guarded move that stops where the
-sensor sees contact, which also measures the box's scale), *press* (press depth ramps to the
-planned normal force), *execute* (the plan's samples at the nominal speed), *release* (palms
-back off), *settle*.
+Timeline (simulated time): *approach* (palms move from a stand-off onto the box; in
+``tactile`` / ``oracle`` mode a guarded move that stops where the sensor sees contact, which
+also measures the box's scale), *press* (press depth ramps to the planned normal force),
+*execute* (the plan's samples at the nominal speed), *release* (palms back off), *settle*.
 
-Each tick during contact: both palms' frames -> :class:`~tacdex.control.tactile_loop.
+Pull re-touch: the first touch measures the box's height, hence its scale (the protocol
+scales all extents by one factor); when the corner the top palm should see is then
+predicted more than 2 mm from where the camera is meant to see it, the palm backs off,
+moves there and touches again (tactile exploration), so both corner edges are in view.
+
+Two rates: the control tick runs at the physics rate (240 Hz default: the plan is
+re-interpolated and both palms are commanded every physics step); the sensor rate (90 Hz
+default) paces everything that needs a tactile frame.
+Each sensor frame during contact: both palms' frames -> :class:`~tacdex.control.tactile_loop.
 TactileSensing` (contact estimates + object belief) -> contact-state controller (QP1 + QP2)
 whose normal-force increments change the press depth (``dn / k`` with ``k`` the gel's press
 stiffness) -> object-state control: the estimated box pose is compared with the plan's and
@@ -23,15 +30,28 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from tacdex.control.contact_controller import ContactStateController
-from tacdex.control.placements import down_face
-from tacdex.control.setups import grasp_setup, pivot_setup, pull_setup
+from tacdex.control.loop_parts import (
+    Hook,
+    StageClock,
+    balanced,
+    belief_config,
+    controller_setup,
+    correction,
+    face_prior,
+    pose_error,
+    pull_view_shift,
+    rigid_inverse,
+    safe_read,
+    touch_scale,
+    touching,
+    tz,
+)
+from tacdex.control.placements import PlanarPose, down_face
 from tacdex.control.tactile_loop import FEEDBACK_MODES, TactileSensing
 from tacdex.control.tasks import Task
 from tacdex.control.timeline import Timeline, contact_span, slice_plan, view_shifts
@@ -44,6 +64,22 @@ SEARCH_M = 0.02
 #: Consecutive frames that must show contact to end a guarded approach (one noisy frame
 #: can show a false contact); a palm stops moving at the first frame that shows contact.
 TOUCH_FRAMES = 2
+#: Pull re-touch: how far the palm backs off (m) before it moves to the corner view of the
+#: box size measured at first touch, and the smallest view error (m) worth a re-touch.
+RETOUCH_BACKOFF_M = 0.002
+RETOUCH_MIN_M = 0.002
+#: Frames the palm waits backed off before it moves sideways (it must clear the box first).
+RETOUCH_WAIT_FRAMES = 3
+#: Primitives that first locate the box by a probing touch: a grasp's palms see only the
+#: upper edge of the side faces, which leaves the box's yaw and its position along the faces
+#: unobserved (a yawed face also touches a flat palm along one side only, so the squeeze
+#: holds with a fraction of the planned force); a pusher's view shows no box edge at all,
+#: and a pusher cannot correct the box sideways, so a push is re-planned from the probe.
+#: The pivot's palms keep the plan's rotation about the table edge, which a probe-based
+#: shift of the plan did not help (measured: no gain in success).
+PROBED = ("grasp", "push")
+#: The probing touch: a short press, no object-state correction (the box must not move).
+PROBE_CONFIG = {"localise": False, "correction_gain": 1e-3, "release_s": 0.1, "settle_s": 0.05}
 #: Hard cap on control ticks of one execution.
 MAX_TICKS = 5000
 
@@ -60,6 +96,10 @@ class ExecutionConfig:
         approach_s, press_s, release_s, settle_s: phase durations (s).
         correction_gain: fraction of the estimated pose error corrected per tick, (0, 1].
         max_lost_frames: consecutive frames without a usable estimate that abort.
+        max_frames: stop after this many sensor frames (0: run to the end); a stopped
+            execution is not a success (a preview, e.g. a short demo).
+        localise: before a grasp or a push, locate the box by touch (see
+            :func:`probe_task`); in ``oracle`` mode the true pose and size are used instead.
     """
 
     feedback: str = "tactile"
@@ -72,6 +112,8 @@ class ExecutionConfig:
     settle_s: float = 0.2
     correction_gain: float = 0.2
     max_lost_frames: int = 45
+    max_frames: int = 0
+    localise: bool = True
 
     def __post_init__(self) -> None:
         if self.feedback not in FEEDBACK_MODES:
@@ -92,6 +134,8 @@ class ExecutionConfig:
             raise ConfigError("correction_gain", self.correction_gain, "(0, 1]")
         if not (isinstance(self.max_lost_frames, int) and self.max_lost_frames >= 1):
             raise ConfigError("max_lost_frames", self.max_lost_frames, "an integer >= 1")
+        if not (isinstance(self.max_frames, int) and self.max_frames >= 0):
+            raise ConfigError("max_frames", self.max_frames, "an integer >= 0 (0: no limit)")
 
 
 @dataclass
@@ -112,6 +156,11 @@ class ExecutionResult:
     wall_s: float
     counts: dict[str, int] = field(default_factory=dict)
     events: list[dict[str, object]] = field(default_factory=list)
+    frames: int = 0
+    time_fraction: dict[str, float] = field(default_factory=dict)
+    #: the last estimated box pose X_WO (4 x 4) and extents (m) during contact, if any
+    estimate: np.ndarray | None = None
+    size_m: tuple[float, ...] | None = None
 
     def as_json(self) -> dict[str, object]:
         """The ``tacdex run --json`` fields."""
@@ -123,107 +172,41 @@ class ExecutionResult:
             "pose_est_err_deg": round(math.degrees(self.pose_est_err_rad), 4),
             "slip_events": int(self.slip_events),
             "loop_hz": round(self.loop_hz, 2),
+            "frame_hz": round(self.frames / max(self.wall_s, 1e-9), 2),
             "real_time_factor": round(self.sim_time_s / max(self.wall_s, 1e-9), 4),
             "dropped": bool(self.dropped),
             "aborted": bool(self.aborted),
             "ticks": int(self.ticks),
+            "frames": int(self.frames),
+            "time_fraction": {k: round(v, 4) for k, v in self.time_fraction.items()},
             "events": {k: int(v) for k, v in sorted(self.counts.items())},
         }
 
 
-def _tz(x: float, y: float, z: float) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, 3] = [x, y, z]
-    return T
+def probe_task(task: Task) -> Task:
+    """A probing touch before ``task``: palm 0 presses the box's top face at a corner.
 
-
-def pose_error(X_a: np.ndarray, X_b: np.ndarray, planar: bool = True) -> tuple[float, float]:
-    """(position error (m), rotation angle error (rad)); planar: position in x-y only."""
-    d = X_a[:3, 3] - X_b[:3, 3]
-    pos = float(np.linalg.norm(d[:2] if planar else d))
-    rot = float(Rotation.from_matrix(X_a[:3, :3] @ X_b[:3, :3].T).magnitude())
-    return pos, rot
-
-
-def controller_setup(task: Task, world_cfg) -> object | None:
-    """The contact-state controller's setup for the task (nominal box), None for push."""
-    b = task.box
-    h = b.height_on(task.start.face)
-    if task.primitive == "pull":
-        return pull_setup(b.size_m[0], h, b.mass_kg, 0.5, 0.15)
-    if task.primitive == "grasp":
-        return grasp_setup(b.size_m[0], h, b.mass_kg, 0.5)
-    if task.primitive == "pivot":
-        return pivot_setup(b.size_m[0], h, b.mass_kg, mu_palm=0.5, mu_table=0.15)
-    return None
-
-
-def correction(X_est: np.ndarray, X_plan: np.ndarray, gain: float, planar: bool) -> np.ndarray:
-    """World transform moving the palms a ``gain`` fraction so the box goes from the
-    estimated pose towards the planned one: x, y and the rotation (planar: yaw only)."""
-    R = X_plan[:3, :3] @ X_est[:3, :3].T
-    d = X_plan[:3, 3] - X_est[:3, 3]
-    rv = Rotation.from_matrix(R).as_rotvec()
-    if planar:
-        rv = np.array([0.0, 0.0, rv[2]])
-    d = np.array([d[0], d[1], 0.0])  # heights are set by the table and the plan
-    C = np.eye(4)
-    C[:3, :3] = Rotation.from_rotvec(gain * rv).as_matrix()
-    p = X_est[:3, 3]
-    C[:3, 3] = p - C[:3, :3] @ p + gain * d
-    return C
-
-
-Hook = Callable[[dict[str, object]], None]
-
-
-def _face_prior(X_SO: np.ndarray, size_m: tuple[float, float, float]) -> np.ndarray:
-    """Shift a prior belief along the sensor normal so the box face touches the gel."""
-    R = X_SO[:3, :3]
-    nb = R.T @ np.array([0.0, 0.0, -1.0])
-    axis = int(np.argmax(np.abs(nb)))
-    p = np.zeros(3)
-    p[axis] = math.copysign(0.5 * size_m[axis], nb[axis])
-    out = X_SO.copy()
-    out[2, 3] -= (X_SO @ np.append(p, 1.0))[2]
-    return out
-
-
-def touch_scale(task: Task, surface: list[float]) -> float:
-    """Box scale factor from the guarded approach: where the palms found the box.
-
-    ``surface[j]`` is how far past its planned contact surface palm ``j`` moved before it
-    touched (m). Pull: the top palm measures the height; pivot: the top palm (palm 1);
-    grasp: the two palms measure the width along the grasp axis; push: no measurement (1).
-    Assumes the nominal proportions (the protocol scales all extents by one factor).
+    A pull without motion (start = goal = the task's start): the guarded approach measures
+    the box's height (its scale), the re-touch brings a corner into the camera's view, the
+    press lets the object belief fit both corner edges: the box's full planar pose.
     """
-    h = task.box.height_on(task.start.face)
-    if task.primitive == "pull":
-        return max(0.5, (h - surface[0]) / h)
-    if task.primitive == "pivot":
-        return max(0.5, (h - surface[1]) / h)
-    if task.primitive == "grasp":  # the grasp axis: palm 0's normal in the box frame
-        axis = int(np.argmax(np.abs(task.plan.palm_in_object(0)[0][:3, 2])))
-        w = task.box.extent(axis)
-        return max(0.5, (w - surface[0] - surface[1]) / w)
-    return 1.0
+    from tacdex.control.primitives import pull_plan
+
+    start = task.start
+    return Task("pull", task.box, start, start, pull_plan(task.box, start, start))
 
 
-def _balanced(task: Task, ests: list) -> list:
-    """Grasp: the two opposing palms' normal forces are equal at equilibrium, so QP1 gets
-    their mean (measured forces that differ make its fixed-force balance infeasible)."""
-    if task.primitive != "grasp" or not all(e.has_force for e in ests):
-        return ests
-    from dataclasses import replace
+def replanned_push(task: Task, X_WO: np.ndarray, size_m: tuple[float, ...]) -> Task:
+    """The push re-planned from the box found at ``X_WO`` (4 x 4) with extents ``size_m``."""
+    from tacdex.control.placements import Box, face_rotation
+    from tacdex.control.primitives import push_plan
 
-    mean = float(np.mean([e.normal_force_n for e in ests]))
-    return [replace(e, normal_force_n=mean) for e in ests]
-
-
-def _touching(e, frame, mode: str) -> bool:
-    if mode == "oracle":
-        return frame is not None and float(frame.normal_force_n) > 0.05
-    return e.in_contact
+    m = X_WO[:3, :3] @ face_rotation(task.start.face).T
+    box = Box(tuple(float(v) for v in size_m), task.box.mass_kg)
+    start = PlanarPose(
+        float(X_WO[0, 3]), float(X_WO[1, 3]), math.atan2(m[1, 0], m[0, 0]), task.start.face
+    )
+    return Task("push", box, start, task.goal, push_plan(box, start, task.goal))
 
 
 def execute(
@@ -231,173 +214,243 @@ def execute(
 ) -> ExecutionResult:
     """Run ``task`` on a :class:`~tacdex.sim.palm_world.PalmWorld` (box already placed).
 
-    Phases: ``approach`` (guarded in tactile / oracle mode: each palm moves along its normal
-    until its sensor sees contact, at most ``SEARCH_M`` past the planned surface; open loop
-    in ``none`` mode), ``press``, ``execute``, ``release``, ``settle``. ``hook`` (optional)
-    receives a dict per tick for recording. Never raises on estimator or QP failures.
+    Two rates: the control tick runs at the physics rate (each tick re-interpolates the
+    plan, commands both palms and steps the physics once); at the sensor rate both palms'
+    frames are rendered and estimated, the object belief is updated, the contact-state
+    controller (QP1 + QP2) runs and the object-state correction is applied (the issue's
+    "each sensor frame"). Phases: ``approach`` (guarded in tactile / oracle mode: each palm
+    moves along its normal until its sensor sees contact, at most ``SEARCH_M`` past the
+    planned surface; open loop in ``none`` mode), ``press``, ``execute``, ``release``,
+    ``settle``. ``hook`` (optional) receives a dict per sensor frame for recording. Never
+    raises on estimator or QP failures.
     """
     from tacdex.sim.palm import SimPalm
 
     wcfg = world.config
+    wall0 = time.perf_counter()
+    counts: Counter[str] = Counter()
+    probe = None
+    located = None  # (X_WO, size_m) of the box found before the primitive starts
+    if config.localise and task.primitive in PROBED and config.feedback != "none":
+        if config.feedback == "oracle":
+            located = (world.box_pose(), tuple(wcfg.box_size_m))
+        else:
+            probe = execute(world, probe_task(task), replace(config, **PROBE_CONFIG), hook)
+            counts.update({f"probe_{k_}": v for k_, v in probe.counts.items()})
+            if probe.estimate is not None and not probe.aborted:
+                located = (probe.estimate, probe.size_m)
+        if located is not None and task.primitive == "push":
+            task = replanned_push(task, *located)  # a pusher cannot drag the box sideways
     plan = task.plan
     n = len(plan.palms)
     palms = [SimPalm(world, j) for j in range(n)]
     span = contact_span(plan)
     tl = Timeline(slice_plan(plan, span), config.speed_m_s, config.turn_rate_rad_s)
-    shifts = view_shifts(plan, task.box)
+    shifts = [tz(x, y, 0.0) for x, y in view_shifts(plan, task.box)]
     k = wcfg.face_stiffness_n_per_m
     force_plan = PLANNED_FORCE_N[task.primitive]
     press = [force_plan / k] * n
     # never press deeper than half the gel: an edge contact is stiffer per point than a face
     max_press = 0.5e-3 * wcfg.sensor.gel_thickness_mm
     sensing = TactileSensing(
-        config.feedback, task.box.size_m, wcfg.sensor.footprint_m, n, k, _belief_config(wcfg)
+        config.feedback, task.box.size_m, wcfg.sensor.footprint_m, n, k, belief_config(wcfg)
     )
+    clock = StageClock()
+    sensing.clock = clock.s
     setup = controller_setup(task, wcfg)
     ctrl = ContactStateController(setup) if setup is not None else None
     planar = task.primitive != "grasp"
     E = np.eye(4)
-    counts: Counter[str] = Counter()
-    dt = 1.0 / wcfg.sensor_hz
+    if located is not None and task.primitive != "push":
+        # the palms go where the touch found the box (its planar pose)
+        X_plan0 = Timeline(slice_plan(plan, span), 1.0, 1.0).object(0.0)
+        E = correction(X_plan0, located[0], 1.0, planar=True)
+    dt = 1.0 / wcfg.sensor_hz  # sensor period (s)
+    dt_ctrl = world.dt_s  # control tick = physics step (s)
     back = config.standoff_m + 0.004
     surface = [-back] * n  # palm offset along its normal where contact was found (m)
-    # a pushed box slides away from a searching palm: push approaches open loop
+    # a pushed box slides away from a searching palm: push approaches open loop (on the
+    # box the probe found)
     guarded = config.feedback != "none" and task.primitive != "push"
     found = [not guarded] * n
     streak = [0] * n
     v_app = config.standoff_m / config.approach_s
     for j in range(n):
-        world.teleport_palm(j, tl.palm(j, 0.0) @ _tz(*shifts[j], -back))
-    base = world.t_s
+        world.teleport_palm(j, tl.palm(j, 0.0) @ shifts[j] @ tz(0.0, 0.0, -back))
     state, t_state = "approach", 0.0
+    retouch = task.primitive == "pull" and guarded  # one re-touch at most
+    pending: tuple[int, np.ndarray] | None = None  # (frame to move at, new view shift)
     slipping = [False] * n
-    slip_events = lost_run = ticks = 0
-    aborted = dropped = False
+    slip_events = lost_run = ticks = frames_n = 0
+    aborted = dropped = stopped = False
     est_err = (math.nan, math.nan)
-    wall0 = time.perf_counter()
+    max_ticks = int(MAX_TICKS * dt / dt_ctrl)
+    X_last = size_last = None
+    probed = probe.frames if probe is not None else 0  # frames the probe used already
+    if config.max_frames and probed >= config.max_frames:  # the preview ended in the probe
+        counts["stopped_early"] += 1
+        stopped, state = True, "done"
     s = 0.0
+    cmd_status = state
     while state != "done":
-        ticks += 1
-        t = ticks * dt
-        frames = [_safe_read(p, counts) for p in palms]
-        X_WS = [p.pose() for p in palms]
-        X_plan = tl.object(s)
-        holding = state in ("press", "execute")
-        if holding and sensing.belief.X_SO[0] is None:
-            size = task.box.size_m
-            if config.feedback == "tactile":  # box scale from where the palms touched
-                size = tuple(v * touch_scale(task, surface) for v in size)
-                sensing.set_size(size)
-            for j in range(n):  # prior at first contact: the box is where the plan says
-                prior = np.linalg.inv(X_WS[j]) @ E @ X_plan
-                sensing.init_belief(j, _face_prior(prior, size))
-        ests = [
-            sensing.estimate(j, frames[j], press[j] if holding else 0.0, update_belief=holding)
-            for j in range(n)
-        ]
-        truth = world.box_pose()
-        X_est = sensing.object_pose(X_WS, truth, E @ X_plan)
-        cmd_status = state
-        if state == "approach":
-            for j in range(n):
-                touched = _touching(ests[j], frames[j], config.feedback)
-                streak[j] = streak[j] + 1 if touched else 0
-                if not found[j] and streak[j] >= TOUCH_FRAMES:
-                    found[j] = True
-                elif not found[j] and not touched:  # a palm that feels contact waits
-                    surface[j] += v_app * dt
-                    if surface[j] > SEARCH_M:
-                        aborted = True
-                        counts["abort_no_contact"] += 1
-            if not guarded:
-                surface = [min(v + v_app * dt, 0.0) for v in surface]
-                found = [True] * n
-                if surface[0] >= 0.0:
-                    state, t_state = "press", t
-            elif all(found):
-                state, t_state = "press", t
-            if aborted:
-                state, t_state = "release", t
-        elif state == "press" and t - t_state >= config.press_s:
-            state, t_state = "execute", t
-        elif state == "execute":
-            s = t - t_state
-            est_err = pose_error(X_est, truth, planar=False)
-            if config.feedback != "none":
-                for j, e in enumerate(ests):
-                    if e.slipping and not slipping[j]:
-                        slip_events += 1
-                    slipping[j] = e.slipping
-                if ctrl is not None:
-                    planned = [
-                        sensing.planned(np.linalg.inv(X_WS[j]) @ E @ X_plan, force_plan)
-                        for j in range(n)
-                    ]
-                    cmd = ctrl.step(_balanced(task, ests), planned, t)
-                    cmd_status = cmd.status
-                    if cmd.status == "ok":
-                        for j in range(n):
-                            press[j] = float(
-                                np.clip(
-                                    press[j] + cmd.delta_normal_n[j] / k,
-                                    0.0,
-                                    min(setup.limits.normal_force_max_n / k, max_press),
+        t = ticks * dt_ctrl  # time since the start of the execution (s)
+        if t >= frames_n * dt - 1e-9:  # a sensor frame is due
+            frames_n += 1
+            tf = frames_n * dt  # the phase clock advances in sensor periods
+            c0 = time.perf_counter()
+            frames = [safe_read(p, counts) for p in palms]
+            clock.s["render"] += time.perf_counter() - c0
+            X_WS = [p.pose() for p in palms]
+            X_plan = tl.object(s)
+            holding = state in ("press", "execute")
+            if holding and sensing.belief.X_SO[0] is None:
+                size = task.box.size_m
+                if probe is not None and probe.size_m is not None:
+                    size = probe.size_m  # measured by the probing touch
+                    sensing.set_size(size)
+                elif config.feedback == "tactile":  # box scale from where the palms touched
+                    size = tuple(v * touch_scale(task, surface) for v in size)
+                    sensing.set_size(size)
+                for j in range(n):  # prior at first contact: the box is where the plan says
+                    prior = rigid_inverse(X_WS[j]) @ E @ X_plan
+                    sensing.init_belief(j, face_prior(prior, size))
+            ests = [
+                sensing.estimate(j, frames[j], press[j] if holding else 0.0, holding)
+                for j in range(n)
+            ]
+            truth = world.box_pose()
+            X_est = sensing.object_pose(X_WS, truth, E @ X_plan)
+            if holding and config.feedback == "tactile" and sensing.belief.X_SO[0] is not None:
+                X_last, size_last = X_est, sensing.size_m
+            cmd_status = state
+            if state == "approach":
+                for j in range(n):
+                    touched = touching(ests[j], frames[j], config.feedback)
+                    streak[j] = streak[j] + 1 if touched else 0
+                    if not found[j] and streak[j] >= TOUCH_FRAMES:
+                        found[j] = True
+                    elif not found[j] and not touched and pending is None:
+                        surface[j] += v_app * dt  # a palm that feels contact waits
+                        if surface[j] > SEARCH_M:
+                            aborted = True
+                            counts["abort_no_contact"] += 1
+                if pending is not None and frames_n >= pending[0]:
+                    shifts[0], pending = pending[1], None  # backed off: move sideways now
+                if not guarded:
+                    surface = [min(v + v_app * dt, 0.0) for v in surface]
+                    found = [True] * n
+                    if surface[0] >= 0.0:
+                        state, t_state = "press", tf
+                elif all(found) and retouch:
+                    # the touch measured the box's size: if its corner is not where the
+                    # camera should see it, back off, move there and touch again
+                    retouch = False
+                    shift = pull_view_shift(task, touch_scale(task, surface))
+                    if np.linalg.norm(shift[:2, 3] - shifts[0][:2, 3]) > RETOUCH_MIN_M:
+                        counts["retouch"] += 1
+                        surface[0] -= RETOUCH_BACKOFF_M
+                        found[0], streak[0] = False, 0
+                        pending = (frames_n + RETOUCH_WAIT_FRAMES, shift)
+                    else:
+                        state, t_state = "press", tf
+                elif all(found) and pending is None:
+                    state, t_state = "press", tf
+                if aborted:
+                    state, t_state = "release", tf
+            elif state == "press" and tf - t_state >= config.press_s:
+                state, t_state = "execute", tf
+            elif state == "execute":
+                s = min(t - t_state, tl.duration_s)
+                est_err = pose_error(X_est, truth, planar=False)
+                if config.feedback != "none":
+                    for j, e in enumerate(ests):
+                        if e.slipping and not slipping[j]:
+                            slip_events += 1
+                        slipping[j] = e.slipping
+                    if ctrl is not None:
+                        c0 = time.perf_counter()
+                        planned = [
+                            sensing.planned(rigid_inverse(X_WS[j]) @ E @ X_plan, force_plan)
+                            for j in range(n)
+                        ]
+                        cmd = ctrl.step(balanced(task, ests), planned, tf)
+                        cmd_status = cmd.status
+                        if cmd.status == "ok":
+                            for j in range(n):
+                                press[j] = float(
+                                    np.clip(
+                                        press[j] + cmd.delta_normal_n[j] / k,
+                                        0.0,
+                                        min(setup.limits.normal_force_max_n / k, max_press),
+                                    )
                                 )
-                            )
-                # a frame that failed to render is no evidence of lost contact: hold only
-                seen = all(f is not None for f in frames)
-                if any(e.in_contact for e in ests):
-                    lost_run = 0
-                elif seen:
-                    lost_run += 1
-                if lost_run > config.max_lost_frames and task.primitive != "push":
-                    aborted = True  # a pusher that loses contact just catches up: no abort
-                    counts["abort_lost_contact"] += 1
-                usable = any(e.valid for e in ests) or config.feedback == "oracle"
-                if usable:  # else hold: no correction from a frame that showed nothing usable
-                    E = correction(X_est, X_plan, config.correction_gain, planar) @ E
-                else:
-                    counts["hold"] += 1
-            if task.primitive == "grasp" and truth[2, 3] < X_plan[2, 3] - 0.015:
-                dropped = True
-            if s >= tl.duration_s or aborted:
-                s = min(s, tl.duration_s)
-                state, t_state = "release", t
-        elif state == "release" and t - t_state >= config.release_s:
-            state, t_state = "settle", t
-        elif state == "settle" and t - t_state >= config.settle_s:
-            state = "done"
+                        clock.s["qp"] += time.perf_counter() - c0
+                    # a frame that failed to render is no evidence of lost contact: hold only
+                    seen = all(f is not None for f in frames)
+                    if any(e.in_contact for e in ests):
+                        lost_run = 0
+                    elif seen:
+                        lost_run += 1
+                    if lost_run > config.max_lost_frames and task.primitive != "push":
+                        aborted = True  # a pusher that loses contact just catches up
+                        counts["abort_lost_contact"] += 1
+                    usable = any(e.valid for e in ests) or config.feedback == "oracle"
+                    if usable:  # else hold: no correction from a frame that showed nothing
+                        E = correction(X_est, X_plan, config.correction_gain, planar) @ E
+                    else:
+                        counts["hold"] += 1
+                if task.primitive == "grasp" and truth[2, 3] < X_plan[2, 3] - 0.015:
+                    dropped = True
+                if t - t_state >= tl.duration_s or aborted:
+                    state, t_state = "release", tf
+            elif state == "release" and tf - t_state >= config.release_s:
+                state, t_state = "settle", tf
+            elif state == "settle" and tf - t_state >= config.settle_s:
+                state = "done"
+            if hook is not None:
+                hook(
+                    {
+                        "t_s": world.t_s,
+                        "frames": frames,
+                        "estimates": ests,
+                        "X_WS": X_WS,
+                        "truth": truth,
+                        "X_est": X_est,
+                        "X_plan": X_plan,
+                        "press_m": list(press),
+                        "status": cmd_status,
+                        "perception": sensing.last_perception,
+                        "size_m": world.config.box_size_m,
+                        "state": state,
+                    }
+                )
+        # every control tick: the plan at this instant, the press, both palms commanded
+        if state == "execute":
+            s = min(max(t - t_state, 0.0), tl.duration_s)
         for j in range(n):
             z = surface[j]
             if state == "press":
-                z += press[j] * min((t - t_state) / config.press_s, 1.0)
+                z += press[j] * min(max(t - t_state, 0.0) / config.press_s, 1.0)
             elif state == "execute":
                 z += press[j]
             elif state in ("release", "settle"):
-                u = min((t - t_state) / config.release_s, 1.0) if state == "release" else 1.0
+                u = min(max(t - t_state, 0.0) / config.release_s, 1.0)
+                u = u if state == "release" else 1.0
                 z += press[j] * (1 - u) - back * u
-            palms[j].command(E @ tl.palm(j, s) @ _tz(*shifts[j], z))
-        if hook is not None:
-            hook(
-                {
-                    "t_s": world.t_s,
-                    "frames": frames,
-                    "estimates": ests,
-                    "X_WS": X_WS,
-                    "truth": truth,
-                    "X_est": X_est,
-                    "X_plan": X_plan,
-                    "press_m": list(press),
-                    "status": cmd_status,
-                    "perception": sensing.last_perception,
-                    "size_m": world.config.box_size_m,
-                    "state": state,
-                }
-            )
-        world.step_until(base + ticks * dt)
-        if ticks > MAX_TICKS:
+            X = E @ tl.palm(j, s) @ shifts[j]
+            X[:3, 3] += z * X[:3, 2]  # along the palm normal
+            palms[j].command(X)
+        c0 = time.perf_counter()
+        world.step(1)
+        clock.s["physics"] += time.perf_counter() - c0
+        ticks += 1
+        if ticks > max_ticks:
             counts["abort_timeout"] += 1
             aborted = True
+            break
+        if config.max_frames and frames_n + probed >= config.max_frames and state != "done":
+            counts["stopped_early"] += 1
+            stopped = True
             break
     wall = time.perf_counter() - wall0
     final = world.box_pose()
@@ -408,8 +461,10 @@ def execute(
     counts.update(sensing.counts)
     if ctrl is not None:
         counts.update({f"qp_{k_}": v for k_, v in ctrl.counts.items()})
-    success = pos_err <= 0.003 and rot_err <= math.radians(2.0) and not dropped and not aborted
-    return ExecutionResult(
+    success = (
+        pos_err <= 0.003 and rot_err <= math.radians(2.0) and not (dropped or aborted or stopped)
+    )
+    out = ExecutionResult(
         success,
         pos_err,
         rot_err,
@@ -420,32 +475,22 @@ def execute(
         dropped,
         aborted,
         ticks,
-        ticks * dt,
+        ticks * dt_ctrl,
         wall,
         dict(counts),
         list(ctrl.events) if ctrl is not None else [],
+        frames_n,
+        clock.fractions(wall),
+        X_last,
+        size_last,
     )
-
-
-def _belief_config(wcfg):
-    from tacdex.control.object_belief import BeliefConfig
-    from tacdex.control.tactile_loop import calibrate_edge_bias
-
-    key = (wcfg.sensor_scale, wcfg.image_noise)
-    if key not in _BIAS_CACHE:
-        _BIAS_CACHE[key] = calibrate_edge_bias(wcfg.sensor, wcfg.options)
-    return BeliefConfig(edge_bias_m=_BIAS_CACHE[key])
-
-
-_BIAS_CACHE: dict[tuple[int, bool], float] = {}
-
-
-def _safe_read(palm, counts: Counter[str]):
-    from tacdex.errors import TacdexError
-
-    try:
-        return palm.read()
-    except (TacdexError, ValueError) as exc:
-        counts["sensor_error"] += 1
-        del exc
-        return None
+    if probe is not None:  # the probing touch is part of this execution's loop
+        for k_, v in probe.time_fraction.items():
+            if k_ in clock.s:
+                clock.s[k_] += v * probe.wall_s
+        out.ticks += probe.ticks
+        out.frames += probe.frames
+        out.sim_time_s += probe.sim_time_s
+        out.loop_hz = out.ticks / max(wall, 1e-9)
+        out.time_fraction = clock.fractions(wall)
+    return out

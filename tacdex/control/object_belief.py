@@ -55,18 +55,16 @@ def _clip(p0: np.ndarray, p1: np.ndarray, hx: float, hy: float) -> Segment | Non
 def contact_face(size_m: tuple[float, float, float], X_SO: np.ndarray) -> np.ndarray:
     """(4, 2) corners in S (x, y, m) of the box face lying on the gel (normal nearest -z_S)."""
     R = X_SO[:3, :3]
-    normal_body = R.T @ np.array([0.0, 0.0, -1.0])
+    normal_body = -R[2]  # R.T @ (0, 0, -1)
     axis = int(np.argmax(np.abs(normal_body)))
     sign = 1.0 if normal_body[axis] > 0 else -1.0
-    half = 0.5 * np.asarray(size_m, float)
     o1, o2 = [k for k in range(3) if k != axis]
-    corners = []
-    for s1, s2 in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
-        p = np.zeros(3)
-        p[axis] = sign * half[axis]
-        p[o1], p[o2] = s1 * half[o1], s2 * half[o2]
-        corners.append((X_SO @ np.append(p, 1.0))[:2])
-    return np.array(corners)
+    h = 0.5 * np.asarray(size_m, float)
+    pts = np.zeros((4, 3))
+    pts[:, axis] = sign * h[axis]
+    pts[:, o1] = np.array([-1.0, 1.0, 1.0, -1.0]) * h[o1]
+    pts[:, o2] = np.array([-1.0, -1.0, 1.0, 1.0]) * h[o2]
+    return pts @ R[:2].T + X_SO[:2, 3]
 
 
 def visible_edges(
@@ -88,10 +86,14 @@ def visible_edges(
     for k in range(4):
         a, b = corners[k], corners[(k + 1) % 4]
         seg = _clip(a, b, hx, hy)
-        if seg is None or np.linalg.norm(seg[1] - seg[0]) < min_length_m:
+        if seg is None:
             continue
-        t = (b - a) / np.linalg.norm(b - a)
-        n = np.array([-t[1], t[0]])
+        dx, dy = float(seg[1][0] - seg[0][0]), float(seg[1][1] - seg[0][1])
+        if math.hypot(dx, dy) < min_length_m:
+            continue
+        ex, ey = float(b[0] - a[0]), float(b[1] - a[1])
+        length = math.hypot(ex, ey)
+        n = np.array([-ey / length, ex / length])
         if n @ (centre - a) < 0:
             n = -n
         out.append((seg, n))
@@ -106,6 +108,7 @@ def ransac_lines(
     min_points: int = 25,
     seed: int = 0,
     corner_m: float = 0.003,
+    score_points: int = 200,
 ) -> list[tuple[np.ndarray, np.ndarray, int]]:
     """Up to ``n_lines`` dominant straight lines in a point set (sequential RANSAC).
 
@@ -127,12 +130,16 @@ def ransac_lines(
         if not ok.any():
             break
         a, d = a[ok], d[ok] / norm[ok, None]
-        nrm = np.stack([-d[:, 1], d[:, 0]], 1)
-        dist = np.abs((pts[None, :, :] - a[:, None, :]) @ nrm[:, :, None])[..., 0]  # (I, K)
-        counts = (dist < tol_m).sum(1)
-        best = int(np.argmax(counts))
-        inl = dist[best] < tol_m
-        if counts[best] < min_points:
+        # hypotheses are scored on an evenly strided subset of at most ``score_points``
+        # points (distance of each from each line, (I, K), as two outer products); the
+        # winner's inliers are then taken from all points
+        nx, ny = -d[:, 1], d[:, 0]
+        off = a[:, 0] * nx + a[:, 1] * ny
+        sub = pts[:: max(1, -(-len(pts) // score_points))]
+        dist = np.abs(np.outer(nx, sub[:, 0]) + np.outer(ny, sub[:, 1]) - off[:, None])
+        best = int(np.argmax(np.count_nonzero(dist < tol_m, axis=1)))
+        inl = np.abs(pts[:, 0] * nx[best] + pts[:, 1] * ny[best] - off[best]) < tol_m
+        if np.count_nonzero(inl) < min_points:
             break
         found.append(pts[inl])
         pts = pts[~inl]
@@ -152,9 +159,14 @@ def ransac_lines(
 
 
 def _pca(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid and principal direction of (K, 2) points (closed-form 2 x 2 eigenvector)."""
     c = q.mean(0)
-    _, _, vt = np.linalg.svd(q - c, full_matrices=False)
-    return c, vt[0]
+    r = q - c
+    sxx = float(r[:, 0] @ r[:, 0])
+    syy = float(r[:, 1] @ r[:, 1])
+    sxy = float(r[:, 0] @ r[:, 1])
+    a = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    return c, np.array([math.cos(a), math.sin(a)])
 
 
 def boundary_fit(
@@ -166,13 +178,17 @@ def boundary_fit(
     band_m: float = 0.003,
     bin_m: float = 0.0015,
     trim_m: float = 0.003,
+    open_ends: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """Fit the imprint's outer boundary near the line (c, d) along the predicted edge ``seg``.
 
     The contact region's strip along an edge varies in width, its outer side (the end of
     the gel's skirt) does not: per ``bin_m`` along the edge, the outermost region point
     within ``band_m`` of the line is kept, ``trim_m`` clear of the segment's ends, and a
-    line is fitted to them. Returns (point, unit direction) or None with under 5 bins.
+    line is fitted to them. An end where the segment was only clipped by the camera's
+    view margin (no box corner there, the imprint rounds corners only) is not trimmed but
+    extended by ``open_ends[k]`` (m, 0: a corner or unknown). Returns (point, unit
+    direction) or None with under 5 bins.
     """
     n_out = np.array([-d[1], d[0]])
     if n_out @ inward > 0:
@@ -180,17 +196,24 @@ def boundary_fit(
     rel = np.asarray(points_m, float) - c
     across = rel @ n_out
     along = rel @ d
-    a0, a1 = sorted(((seg[0] - c) @ d, (seg[1] - c) @ d))
-    keep = (np.abs(across) < band_m) & (along > a0 + trim_m) & (along < a1 - trim_m)
+    ends = sorted(
+        (((seg[0] - c) @ d, open_ends[0]), ((seg[1] - c) @ d, open_ends[1])), key=lambda e: e[0]
+    )
+    a0 = ends[0][0] + (-ends[0][1] if ends[0][1] > 0 else trim_m)
+    a1 = ends[1][0] - (-ends[1][1] if ends[1][1] > 0 else trim_m)
+    keep = (np.abs(across) < band_m) & (along > a0) & (along < a1)
     if np.count_nonzero(keep) < 5:
         return None
     along, across = along[keep], across[keep]
-    bins, inv = np.unique(np.floor(along / bin_m).astype(np.int64), return_inverse=True)
-    if len(bins) < 5:
+    idx = np.floor(along / bin_m).astype(np.int64)
+    lo = int(idx.min())
+    outer = np.full(int(idx.max()) - lo + 1, -np.inf)
+    np.maximum.at(outer, idx - lo, across)
+    filled = np.flatnonzero(outer > -np.inf)
+    if len(filled) < 5:
         return None
-    outer = np.full(len(bins), -np.inf)
-    np.maximum.at(outer, inv, across)
-    centre = (bins + 0.5) * bin_m
+    outer = outer[filled]
+    centre = (filled + lo + 0.5) * bin_m
     q = c + centre[:, None] * d + outer[:, None] * n_out
     return _pca(q)
 
@@ -276,15 +299,19 @@ class ObjectBelief:
         lines = ransac_lines(pts)
         used = 0
         for _ in range(2):  # two passes; edges are re-predicted after every correction
-            n_edges = len(visible_edges(self.size_m, X, self.footprint_m))
+            edges = visible_edges(self.size_m, X, self.footprint_m)
+            n_edges, stale = len(edges), False
             for k in range(n_edges):
-                edges = visible_edges(self.size_m, X, self.footprint_m)
+                if stale:
+                    edges, stale = visible_edges(self.size_m, X, self.footprint_m), False
                 if k >= len(edges):
                     break
                 seg, inward = edges[k]
                 fit = self._associate(lines, seg, inward)
                 if fit is not None:
-                    fit = boundary_fit(pts, fit[0], fit[1], seg, inward)
+                    fit = boundary_fit(
+                        pts, fit[0], fit[1], seg, inward, open_ends=self._open_ends(seg)
+                    )
                 if fit is None:
                     continue
                 c, d = fit
@@ -292,14 +319,12 @@ class ObjectBelief:
                 dth = _wrap_line(math.atan2(d[1], d[0]) - math.atan2(t[1], t[0]))
                 g = self.config.gain
                 mid = 0.5 * (seg[0] + seg[1])
-                rot = np.eye(4)
-                rot[:2, :2] = [
-                    [math.cos(g * dth), -math.sin(g * dth)],
-                    [math.sin(g * dth), math.cos(g * dth)],
-                ]
-                pivot = np.eye(4)
-                pivot[:2, 3] = mid
-                X = pivot @ rot @ np.linalg.inv(pivot) @ X
+                # rotate the belief by g * dth about the sensor normal through ``mid``
+                cg, sg = math.cos(g * dth), math.sin(g * dth)
+                r2 = np.array([[cg, -sg], [sg, cg]])
+                X = X.copy()
+                X[:2, :3] = r2 @ X[:2, :3]
+                X[:2, 3] = r2 @ (X[:2, 3] - mid) + mid
                 # true edge = fitted imprint edge moved inwards by the skirt bias
                 n = np.array([-d[1], d[0]])
                 if n @ inward < 0:
@@ -308,11 +333,19 @@ class ObjectBelief:
                 shift = (edge_pt - mid) @ n  # the rotated predicted edge still passes mid
                 X[:2, 3] += g * shift * n
                 used += 1
+                stale = True
             if used == 0:
                 break
         self.X_SO[palm] = X
         self.edges_seen[palm] += used
         return used
+
+    def _open_ends(self, seg: Segment, margin_m: float = 0.002) -> tuple[float, float]:
+        """Per segment end: ``margin_m`` where the view margin clipped it, else 0 (corner)."""
+        hx, hy = self.footprint_m[0] / 2 - margin_m, self.footprint_m[1] / 2 - margin_m
+        return tuple(
+            margin_m if (abs(p[0]) >= hx - 1e-9 or abs(p[1]) >= hy - 1e-9) else 0.0 for p in seg
+        )
 
     def _associate(
         self, lines: list[tuple[np.ndarray, np.ndarray, int]], seg: Segment, inward: np.ndarray

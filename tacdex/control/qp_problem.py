@@ -131,17 +131,27 @@ class QPSolverCache:
         import osqp
 
         key = (problem.name, problem.P.shape, problem.A.shape)
-        p_csc = _dense_pattern_csc(problem.P, upper=True)
-        a_csc = _dense_pattern_csc(problem.A, upper=False)
         lower = np.maximum(problem.lower, -_OSQP_INF)
         upper = np.minimum(problem.upper, _OSQP_INF)
         solver = self._solvers.get(key)
         if solver is None:
+            p_csc = _dense_pattern_csc(problem.P, upper=True)
+            a_csc = _dense_pattern_csc(problem.A, upper=False)
             solver = osqp.OSQP()
             solver.setup(p_csc, problem.q.astype(float), a_csc, lower, upper, **settings)
             self._solvers[key] = solver
         else:
-            solver.update(q=problem.q.astype(float), l=lower, u=upper, Px=p_csc.data, Ax=a_csc.data)
+            # the data arrays of the dense-pattern CSC matrices, without building them:
+            # P's upper triangle column by column, A column by column
+            n = problem.P.shape[0]
+            cols, rows = np.tril_indices(n)
+            solver.update(
+                q=problem.q.astype(float),
+                l=lower,
+                u=upper,
+                Px=np.ascontiguousarray(problem.P[rows, cols], dtype=float),
+                Ax=np.ascontiguousarray(problem.A.T, dtype=float).reshape(-1),
+            )
         return solver
 
 

@@ -19,6 +19,7 @@ event is counted.
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter
 
 import numpy as np
@@ -84,6 +85,8 @@ class TactileSensing:
 
             self._estimators = [OpenCVEstimator() for _ in range(n_palms)]
         self.last_perception: list[object | None] = [None] * n_palms
+        #: stage -> accumulated wall time (s); :func:`execute` shares its stage clock here
+        self.clock: dict[str, float] = {"estimate": 0.0, "belief": 0.0}
 
     def reset(self) -> None:
         """Forget estimator history and beliefs (between executions)."""
@@ -125,12 +128,16 @@ class TactileSensing:
                 self.counts["lost_frames"] += 1
                 return ContactEstimate(math.nan, math.nan, slip, float(frame.normal_force_n))
             return ContactEstimate(a, o, slip, float(frame.normal_force_n))
+        c0 = time.perf_counter()
         try:
             est = self._estimators[palm].estimate(frame)
         except Exception:  # any estimator failure holds the controller, never raises
             self.counts["estimator_error"] += 1
             self.last_perception[palm] = None
             return ContactEstimate.lost()
+        finally:
+            c1 = time.perf_counter()
+            self.clock["estimate"] = self.clock.get("estimate", 0.0) + c1 - c0
         self.last_perception[palm] = est
         if not est.contact.contact:
             self.counts["lost_frames"] += 1
@@ -138,6 +145,7 @@ class TactileSensing:
         used = 0
         if update_belief:
             used = self.belief.update(palm, est.contact.mask, frame.mm_per_px * 1e-3)
+            self.clock["belief"] = self.clock.get("belief", 0.0) + time.perf_counter() - c1
         X = self.belief.X_SO[palm]
         if used == 0 or X is None:
             self.counts["no_edge_frames"] += 1

@@ -99,20 +99,26 @@ def cmd_process(args: argparse.Namespace) -> int:
     """Run the estimators over a dataset, an image folder or a video."""
     from pathlib import Path
 
+    from tacdex.datasets.estimators import EstimatorFamily
     from tacdex.datasets.process import process_dataset, process_images
     from tacdex.datasets.schema import MANIFEST_FILE
 
+    family = EstimatorFamily(args.estimator)
     source = Path(args.source)
     if source.is_dir() and (source / MANIFEST_FILE).is_file():
         if args.reference is not None:
             raise ConfigError("--reference", args.reference, "only for image folders or videos")
-        summary = process_dataset(source, args.out, workers=args.workers, report=not args.no_report)
+        summary = process_dataset(
+            source, args.out, workers=args.workers, estimator=family, report=not args.no_report
+        )
     else:
         if args.reference is None:
             raise ConfigError(
                 "--reference", None, "a no-contact image (SOURCE is not a dataset folder)"
             )
-        summary = process_images(source, args.reference, args.out, mm_per_px=args.mm_per_px)
+        summary = process_images(
+            source, args.reference, args.out, mm_per_px=args.mm_per_px, estimator=family
+        )
     metrics = summary.pop("metrics", None)
     if metrics is not None:
         summary["line_angle_err_deg"] = metrics["line_angle_err_deg"]
@@ -179,6 +185,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--reference", default=None, help="no-contact image (images / video)")
     r.add_argument("--mm-per-px", type=float, default=0.106, help="image scale (images/video)")
     r.add_argument("--workers", type=_int, default=min(2, os.cpu_count() or 1))
+    r.add_argument(
+        "--estimator",
+        choices=("opencv", "cnn"),
+        default="opencv",
+        help="estimator family: opencv (default, the more accurate on the held-out suite) "
+        "or cnn (the shipped convnets, batched over each episode)",
+    )
     r.add_argument("--no-report", action="store_true", help="skip the JSON + PNG report")
     r.add_argument("--json", action="store_true", help="(default) print a JSON summary")
     r.set_defaults(func=cmd_process)

@@ -28,8 +28,8 @@ import numpy as np
 
 from tacdex.datasets.estimators import (
     CONTACT_TYPES,
+    EstimatorFamily,
     FrameEstimator,
-    PerceptionEstimator,
     empty_estimates,
     store_estimate,
 )
@@ -66,10 +66,18 @@ def _episode_task(task: tuple[int, str, int, int, int]) -> tuple[int, dict[str, 
     markers_ref = eps["markers_ref_px"][episode]
     mm_per_px = float(reader.attrs["mm_per_px"])
     estimator: FrameEstimator = _worker["estimator"]
-    estimator.reset()
     out = empty_estimates(length)
-    for i in range(length):
-        store_estimate(out, i, estimator(rgb[i], rgb_ref, mm_per_px, markers[i], markers_ref))
+    batched = getattr(estimator, "estimate_episode", None)
+    if batched is not None:
+        t_s = frames["t_s"][rows]
+        rows_out = batched(rgb, rgb_ref, mm_per_px, markers, markers_ref, t_s)
+    else:
+        estimator.reset()
+        rows_out = [
+            estimator(rgb[i], rgb_ref, mm_per_px, markers[i], markers_ref) for i in range(length)
+        ]
+    for i, row in enumerate(rows_out):
+        store_estimate(out, i, row)
     return task_id, out
 
 
@@ -136,7 +144,7 @@ def process_dataset(
     out: str | os.PathLike,
     *,
     workers: int = 2,
-    estimator: EstimatorFactory = PerceptionEstimator,
+    estimator: EstimatorFactory | None = None,
     report: bool = True,
 ) -> dict[str, Any]:
     """Estimate every frame of a dataset and write ``out`` (plus a report when asked).
@@ -145,7 +153,8 @@ def process_dataset(
         folder: dataset folder (with a manifest).
         out: results file (HDF5).
         workers: worker processes (1 runs in this process).
-        estimator: picklable factory of the :class:`FrameEstimator` each worker runs.
+        estimator: picklable factory of the :class:`FrameEstimator` each worker runs
+            (default: ``EstimatorFamily("opencv")``).
         report: also write ``<out stem>.report.json`` and ``.report.png`` comparing the
             estimates with the dataset's ground truth.
 
@@ -156,6 +165,7 @@ def process_dataset(
     """
     if not (isinstance(workers, int) and 1 <= workers <= 256):
         raise ConfigError("workers", workers, "an integer in [1, 256]")
+    estimator = estimator or EstimatorFamily("opencv")
     root, out = Path(folder), Path(out)
     manifest = load_manifest(root)
     _check_out(out)
@@ -238,7 +248,7 @@ def process_images(
     out: str | os.PathLike,
     *,
     mm_per_px: float,
-    estimator: EstimatorFactory = PerceptionEstimator,
+    estimator: EstimatorFactory | None = None,
 ) -> dict[str, Any]:
     """Estimate every frame of an image folder or a video against a reference image.
 
@@ -249,12 +259,14 @@ def process_images(
         reference: a no-contact image of the same sensor.
         out: results file (HDF5).
         mm_per_px: image scale (mm per pixel) of the sensor.
-        estimator: factory of the :class:`FrameEstimator` to run.
+        estimator: factory of the :class:`FrameEstimator` to run (default: the OpenCV
+            family).
     """
     from tacdex.perception.io import iter_sequence, list_image_files, read_image
 
     if not (isinstance(mm_per_px, int | float) and np.isfinite(mm_per_px) and mm_per_px > 0):
         raise ConfigError("mm_per_px", mm_per_px, "a finite number > 0")
+    estimator = estimator or EstimatorFamily("opencv")
     source, out = Path(source), Path(out)
     _check_out(out)
     rgb_ref = read_image(reference)

@@ -148,10 +148,11 @@ class ContactEstimate:
         the object presses hardest) instead of the whole region.
         """
         src = self.core_small if core and self.core_small is not None else self.mask_small
-        m = src.astype(np.uint8)
+        m = src
         k = round(2 * erode_px / self.scale) | 1
         if erode_px > 0 and k >= 3:
-            m = cv2.erode(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+            m = cv2.erode(src.astype(np.uint8), kernel)
         pts = np.asarray(points_px, np.float64).reshape(-1, 2)
         j = np.clip((pts[:, 0] // self.scale).astype(np.int64), 0, m.shape[1] - 1)
         i = np.clip((pts[:, 1] // self.scale).astype(np.int64), 0, m.shape[0] - 1)
@@ -217,9 +218,11 @@ class ContactDetector:
         if s == 1:
             return img
         h, w = img.shape[:2]
-        # bilinear at an exact factor 2 averages 2 x 2 blocks; INTER_AREA otherwise
-        interp = cv2.INTER_LINEAR if s == 2 else cv2.INTER_AREA
-        return cv2.resize(img, (w // s, h // s), interpolation=interp)
+        if s == 2:  # bilinear at an exact factor 2 averages 2 x 2 blocks
+            return cv2.resize(img, (w // 2, h // 2), interpolation=cv2.INTER_LINEAR)
+        # block averages (INTER_AREA at an exact integer factor) of the whole blocks
+        img = img[: h // s * s, : w // s * s]
+        return cv2.resize(img, (w // s, h // s), interpolation=cv2.INTER_AREA)
 
     def _valid(self, marker_mask: np.ndarray | None, rgb: np.ndarray) -> np.ndarray:
         """Reduced float32 weight map: 1 away from markers, 0 on them."""
@@ -294,7 +297,9 @@ class ContactDetector:
         raw = cv2.threshold(diff, thresh, 1, cv2.THRESH_BINARY)[1].astype(np.uint8)
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
         raw = cv2.morphologyEx(raw, cv2.MORPH_OPEN, kernel)
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(raw, connectivity=8)
+        # 16-bit labels (a W x H binary image holds at most W H / 4 8-connected blobs)
+        ltype = cv2.CV_16U if raw.size < 4 * 65535 else cv2.CV_32S
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(raw, connectivity=8, ltype=ltype)
         if n <= 1:
             return np.zeros_like(raw), 1.0
         areas = stats[1:, cv2.CC_STAT_AREA]
@@ -376,7 +381,7 @@ class ContactDetector:
             pu = xs * s + (s - 1) / 2 - cu
             pv = ys * s + (s - 1) / 2 - cv
             t_n = -sa * pu + ca * pv
-            t0 = ridge_offset(self.signed[ys, xs], t_n)
+            t0 = ridge_offset(self.signed[ys, xs], t_n, near_px=1.5 * s)
             offset = (-sa * (cu - x0) + ca * (cv - y0) + t0) * m_px
             proj = pu * ca + pv * sa
             length_px = float(proj.max() - proj.min()) + s

@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
+from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
 from tacdex.errors import ConfigError, InputError
@@ -71,22 +73,38 @@ class MarkerDetection:
     radius_px: float = 0.0
 
 
+@lru_cache(maxsize=16)
+def _disc_offsets(radius_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Column and row offsets of the pixels within ``radius_px`` of a centre pixel."""
+    r = math.ceil(radius_px)
+    oy, ox = np.mgrid[-r : r + 1, -r : r + 1]
+    disc = ox**2 + oy**2 <= radius_px**2
+    return ox[disc], oy[disc]
+
+
 def splat_discs(mask: np.ndarray, centres_px: np.ndarray, radius_px: float) -> np.ndarray:
     """Set (to 255, in place) the pixels of ``mask`` within ``radius_px`` of each centre."""
     pts = np.asarray(centres_px, np.float64).reshape(-1, 2)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     if len(pts) == 0:
         return mask
-    r = math.ceil(radius_px)
-    oy, ox = np.mgrid[-r : r + 1, -r : r + 1]
-    disc = ox**2 + oy**2 <= radius_px**2
-    ox, oy = ox[disc], oy[disc]
+    ox, oy = _disc_offsets(float(radius_px))
     cu = np.rint(pts[:, 0]).astype(np.int64)[:, None] + ox[None, :]
     cv = np.rint(pts[:, 1]).astype(np.int64)[:, None] + oy[None, :]
     h, w = mask.shape[:2]
     ok = (cu >= 0) & (cu < w) & (cv >= 0) & (cv < h)
     mask[cv[ok], cu[ok]] = 255
     return mask
+
+
+def _median(values: np.ndarray) -> float:
+    """``np.median`` of a non-empty 1-D array by a partial sort."""
+    n = len(values)
+    k = n // 2
+    if n % 2:
+        return float(np.partition(values, k)[k])
+    lo, hi = np.partition(values, (k - 1, k))[[k - 1, k]]
+    return 0.5 * (float(lo) + float(hi))
 
 
 def detect_markers_with_mask(
@@ -103,42 +121,54 @@ def detect_markers_with_mask(
         gray = validate_rgb(rgb_or_gray, "image")[:, :, 0]
     else:
         gray = to_gray(validate_rgb(rgb_or_gray, "image"))
+    width = gray.shape[1]
     blur = cv2.blur(gray, (cfg.window_px, cfg.window_px))
     hp = cv2.subtract(blur, gray)  # markers are darker than their surroundings: hp > 0
     # Robust noise level of the background: the median high-pass value (markers cover only
-    # a small fraction of the image).
-    hist = np.bincount(hp[::2, ::2].ravel(), minlength=256)
+    # a small fraction of the image), from every third pixel of every third row.
+    hist = np.bincount(hp[::3, ::3].ravel(), minlength=256)
     cdf = np.cumsum(hist)
     median = float(np.searchsorted(cdf, cdf[-1] * 0.5))
     thresh = max(cfg.min_contrast, cfg.threshold_sigmas * 1.4826 * max(median, 0.5))
     _, binary = cv2.threshold(hp, thresh, 255, cv2.THRESH_BINARY)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    # 16-bit labels: an 8-connected binary image of H x W px holds at most H W / 4 blobs
+    ltype = cv2.CV_16U if binary.size < 4 * 65535 else cv2.CV_32S
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8, ltype=ltype)
     if n <= 1:
         return MarkerDetection(np.zeros((0, 2), np.float32), np.zeros_like(gray), 0.0)
     area = stats[1:, cv2.CC_STAT_AREA]
     w = stats[1:, cv2.CC_STAT_WIDTH]
     h = stats[1:, cv2.CC_STAT_HEIGHT]
-    fill = area / np.maximum(w * h, 1)
-    aspect = np.maximum(w, h) / np.maximum(np.minimum(w, h), 1)
-    good = (area >= cfg.min_area_px) & (area <= cfg.max_area_px) & (fill > 0.4) & (aspect < 2.5)
+    # size, fill of the bounding box (> 0.4) and aspect (< 2.5): compact round blobs only
+    good = (
+        (area >= cfg.min_area_px)
+        & (area <= cfg.max_area_px)
+        & (area > 0.4 * np.maximum(w * h, 1))
+        & (np.maximum(w, h) < 2.5 * np.maximum(np.minimum(w, h), 1))
+    )
     keep = np.flatnonzero(good) + 1
     # work on the thresholded pixels only (a few percent of the image), not on full images
     xy = cv2.findNonZero(binary).reshape(-1, 2)
-    xs, ys = xy[:, 0], xy[:, 1]
-    lab = labels[ys, xs]
+    xs = xy[:, 0].astype(np.float64)
+    ys = xy[:, 1].astype(np.float64)
+    flat = xy[:, 1].astype(np.intp) * width + xy[:, 0]
+    lab = labels.ravel().take(flat).astype(np.intp)
     mask = binary
     if len(keep) < n - 1:  # clear the rejected components' pixels
         rejected = np.ones(n, bool)
         rejected[keep] = False
-        out = rejected[lab]
-        mask[ys[out], xs[out]] = 0
+        mask.ravel()[flat[rejected.take(lab)]] = 0
     # Intensity-weighted centroids over each component's pixels.
-    weight = hp[ys, xs].astype(np.float64) - (thresh - 1.0)
-    sw = np.bincount(lab, weights=weight, minlength=n)
-    su = np.bincount(lab, weights=weight * xs, minlength=n)
-    sv = np.bincount(lab, weights=weight * ys, minlength=n)
-    centres = np.stack([su[keep] / sw[keep], sv[keep] / sw[keep]], axis=1).astype(np.float32)
-    radius = float(np.sqrt(np.median(area[good]) / np.pi)) if good.any() else 0.0
+    weight = hp.ravel().take(flat).astype(np.float64)
+    weight -= thresh - 1.0
+    sw = np.bincount(lab, weights=weight, minlength=n)[keep]
+    su = np.bincount(lab, weights=weight * xs, minlength=n)[keep]
+    sv = np.bincount(lab, weights=weight * ys, minlength=n)[keep]
+    centres = np.empty((len(keep), 2), np.float32)
+    centres[:, 0] = su / sw
+    centres[:, 1] = sv / sw
+    good_area = area[good]
+    radius = float(np.sqrt(_median(good_area) / np.pi)) if len(good_area) else 0.0
     return MarkerDetection(centres, mask, radius)
 
 
@@ -206,6 +236,11 @@ class MarkerTracker:
         k = min(neighbours + 1, len(ref))
         _, nb = cKDTree(ref).query(ref, k=k)
         self._nb = nb[:, 1:]
+        # the neighbour sums as one sparse M x M product (a row per marker)
+        m, kk = self._nb.shape
+        self._adj = csr_matrix(
+            (np.ones(m * kk), (np.repeat(np.arange(m), kk), self._nb.ravel())), shape=(m, m)
+        )
         self._prev: np.ndarray | None = None
         self._prev_vel = np.zeros_like(ref)
 
@@ -216,19 +251,33 @@ class MarkerTracker:
 
     def _neighbour_flow(self, disp: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean displacement of each marker's matched neighbours, and how many there are."""
-        nok = ok[self._nb].astype(np.float64)  # M x k
-        count = nok.sum(axis=1)
-        s = np.einsum("mk,mkd->md", nok, disp[self._nb])
+        okf = ok.astype(np.float64)
+        count = self._adj @ okf
+        s = self._adj @ (disp * okf[:, None])
         return s / np.maximum(count, 1.0)[:, None], count
 
-    def _match(self, det: np.ndarray, tree: cKDTree | None, pred: np.ndarray) -> np.ndarray:
-        """Index of the detection matched to each prediction (-1 none), one-to-one."""
+    def _match(
+        self,
+        tree: cKDTree | None,
+        pred: np.ndarray,
+        taken: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Index of the detection matched to each prediction (-1 none), one-to-one.
+
+        ``taken`` (bool per detection) marks detections already claimed elsewhere.
+        """
         m = np.full(len(pred), -1, np.int64)
-        if tree is None:
+        if tree is None or len(pred) == 0:
             return m
         d, j = tree.query(pred, k=1, distance_upper_bound=self.gate_px)
         ok = np.isfinite(d)
+        if taken is not None:
+            ok[ok] = ~taken[j[ok]]
         if not ok.any():
+            return m
+        claims = np.bincount(j[ok], minlength=tree.n)
+        if claims.max() <= 1:  # no detection claimed twice (the usual case)
+            m[ok] = j[ok]
             return m
         # one detection per marker: keep the closest claimant
         order = np.argsort(d[ok])
@@ -238,32 +287,62 @@ class MarkerTracker:
         m[win] = j[win]
         return m
 
+    def _consistent(self, pos: np.ndarray, matched: np.ndarray) -> np.ndarray:
+        """Matched markers whose displacement agrees with their matched neighbours'."""
+        disp = pos - self.ref_px
+        flow, count = self._neighbour_flow(disp, matched)
+        dev = disp - flow
+        bad = matched & (count >= 2) & (np.einsum("md,md->m", dev, dev) > self.gate_px**2)
+        return matched & ~bad
+
     def track(self, detected_px: np.ndarray) -> MarkerTrack:
-        """Assign detections to reference markers; update the motion history."""
+        """Assign detections to reference markers; update the motion history.
+
+        Every marker is matched at its prediction (previous position plus velocity); matches
+        that disagree with their neighbours' flow are dropped; markers left without a match
+        are predicted again from their neighbours' flow and matched among the unclaimed
+        detections (up to three rounds); the rest are inferred from the neighbours.
+        """
         det = np.asarray(detected_px, np.float64).reshape(-1, 2)
         det = det[np.all(np.isfinite(det), axis=1)]
-        tree = cKDTree(det) if len(det) else None
+        tree = cKDTree(det, balanced_tree=False, compact_nodes=False) if len(det) else None
         ref = self.ref_px
         pred = ref.copy() if self._prev is None else self._prev + self._prev_vel
-        pos = pred.copy()
-        found = np.zeros(len(ref), bool)
-        n_found = -1
-        for _ in range(4):
-            m = self._match(det, tree, np.where(found[:, None], pos, pred))
-            new = m >= 0
-            pos = np.where(new[:, None], det[np.maximum(m, 0)], pred)
-            disp = pos - ref
-            flow, count = self._neighbour_flow(disp, new)
-            # reject matches that disagree with their neighbours (merged/occluded markers)
-            bad = new & (count >= 2) & (np.linalg.norm(disp - flow, axis=1) > self.gate_px)
-            found = new & ~bad
-            if int(found.sum()) <= n_found or found.all():
-                break
-            n_found = int(found.sum())
-            if bad.any():
-                flow, count = self._neighbour_flow(disp, found)
+        m = self._match(tree, pred)
+        new = m >= 0
+        pos = np.where(new[:, None], det[np.maximum(m, 0)], pred)
+        found = self._consistent(pos, new)
+        m[~found] = -1
+        for _ in range(3):
             lost = ~found
-            pred = np.where((lost & (count > 0))[:, None], ref + flow, pred)
+            if not lost.any() or tree is None:
+                break
+            flow, count = self._neighbour_flow(pos - ref, found)
+            # retry where the neighbours predict a new place (> 0.5 px off the first guess)
+            # or where a match was dropped; elsewhere the same query would fail again
+            moved = np.einsum("md,md->m", ref + flow - pred, ref + flow - pred) > 0.25
+            retry = np.flatnonzero(lost & (count > 0) & (moved | (new & ~found)))
+            if len(retry) == 0:
+                break
+            taken = np.zeros(len(det), bool)
+            taken[m[found]] = True
+            pred[retry] = ref[retry] + flow[retry]
+            mr = self._match(tree, pred[retry], taken)
+            hit = mr >= 0
+            if not hit.any():
+                break
+            idx = retry[hit]
+            cand = found.copy()
+            cand[idx] = True
+            trial = pos.copy()
+            trial[idx] = det[mr[hit]]
+            ok = self._consistent(trial, cand)
+            gained = idx[ok[idx]]
+            if len(gained) == 0:
+                break
+            pos[gained] = trial[gained]
+            m[gained] = mr[hit][ok[idx]]
+            found[gained] = True
         disp = np.where(found[:, None], pos - ref, 0.0)
         known = found.copy()
         for _ in range(8):  # propagate flow into lost regions, from the rim inwards

@@ -1,6 +1,12 @@
 """Slip state from the marker displacement field: none / stick / partial / gross.
 
-Two tests, over a short window of frames (DESIGN.md §4):
+By default (``SlipConfig.method = "learned"``) the evidence of the tests below, and of the
+growth test, is combined by a classifier fitted on simulated episodes and filtered
+causally over the frames (:mod:`~tacdex.perception.slip_learned`, fitted by
+:mod:`~tacdex.perception.slip_fit`); on held-out simulated seeds it is right on ~0.85 of
+the frames against ~0.75 for the hand-set thresholds, which ``method = "rules"`` keeps.
+
+The rule-based tests, over a short window of frames (DESIGN.md §4):
 
 * **Rate test** (does the gel follow the object?): the contact region's rigid motion over
   the window (centroid shift, and for a line its rotation) predicts how each marker inside
@@ -39,7 +45,28 @@ from tacdex.errors import ConfigError
 from tacdex.perception.contact import ContactEstimate
 from tacdex.perception.marker_growth import growth_fraction
 from tacdex.perception.markers import MarkerTrack
+from tacdex.perception.slip_learned import (
+    FEATURE_INDEX,
+    MODEL_PATH,
+    SlipFilter,
+    SlipModel,
+    frame_features,
+)
+from tacdex.perception.slip_rigid import entering_fraction, fit_rigid_2d, robust_rigid
+from tacdex.perception.slip_rigid import rot as rot_matrix
 from tacdex.sim.frame import SlipState
+
+__all__ = ["SlipConfig", "SlipDetector", "SlipEstimate", "default_model", "fit_rigid_2d"]
+
+_MODEL: SlipModel | None = None
+
+
+def default_model() -> SlipModel | None:
+    """The shipped slip classifier (loaded once), or None when its file is missing."""
+    global _MODEL
+    if _MODEL is None and MODEL_PATH.is_file():
+        _MODEL = SlipModel.load(MODEL_PATH)
+    return _MODEL
 
 
 @dataclass(frozen=True)
@@ -79,6 +106,11 @@ class SlipConfig:
         growth_ratio: a marker keeps growing when its relative displacement growth over
             the window is at least this fraction of the reference markers'.
         growth_min_px: markers displaced less than this (px) are left out of that test.
+        method: ``learned`` (default): the per-frame state from the fitted classifier over
+            the tests' evidence, through a causal forward filter
+            (:mod:`~tacdex.perception.slip_learned`); ``rules``: the hand-set thresholds
+            above. The learned path reads ``window``, ``residual_px``,
+            ``follow_tolerance`` and ``confirm_frames``; the others apply to ``rules``.
     """
 
     window: int = 3
@@ -99,8 +131,11 @@ class SlipConfig:
     growth_stick: float | None = None
     growth_ratio: float = 0.7
     growth_min_px: float = 1.0
+    method: str = "learned"
 
     def __post_init__(self) -> None:
+        if self.method not in ("learned", "rules"):
+            raise ConfigError("method", self.method, "'learned' or 'rules'")
         if not (isinstance(self.window, int) and 1 <= self.window <= 30):
             raise ConfigError("window", self.window, "an integer in [1, 30]")
         if not (isinstance(self.max_window, int) and self.window <= self.max_window <= 60):
@@ -163,6 +198,8 @@ class SlipEstimate:
     flow_mean_px: float = 0.0
     flow_max_px: float = 0.0
     displacement_px: np.ndarray | None = field(default=None, repr=False)
+    features: np.ndarray | None = field(default=None, repr=False)
+    probabilities: tuple[float, float, float] | None = None
 
     def to_json(self) -> dict[str, object]:
         """Plain JSON values (the displacement field is summarised, not listed)."""
@@ -182,22 +219,14 @@ class SlipEstimate:
             "n_residual": int(self.n_residual),
             "flow_mean_px": float(self.flow_mean_px),
             "flow_max_px": float(self.flow_max_px),
+            "probabilities": None
+            if self.probabilities is None
+            else {
+                "stick": float(self.probabilities[0]),
+                "partial": float(self.probabilities[1]),
+                "gross": float(self.probabilities[2]),
+            },
         }
-
-
-def fit_rigid_2d(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares 2-D rotation R and translation t with dst ~ src @ R.T + t (Kabsch)."""
-    cs, cd = src.mean(axis=0), dst.mean(axis=0)
-    h = (src - cs).T @ (dst - cd)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    r = vt.T @ np.diag([1.0, d]) @ u.T
-    return r, cd - cs @ r.T
-
-
-def _rot(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s], [s, c]])
 
 
 @dataclass
@@ -210,13 +239,19 @@ class _Snapshot:
 class SlipDetector:
     """Per-frame slip state for a sequence (keeps ``window`` frames of history)."""
 
-    def __init__(self, config: SlipConfig | None = None) -> None:
+    def __init__(self, config: SlipConfig | None = None, model: SlipModel | None = None) -> None:
         self.config = config or SlipConfig()
         self._hist: deque[_Snapshot] = deque(maxlen=self.config.max_window + 1)
         self._last = SlipState.NONE
         self._shown = SlipState.NONE
         self._pending = SlipState.NONE
         self._count = 0
+        if self.config.method == "learned":
+            model = model or default_model()
+        self._filter = SlipFilter(model) if model is not None else None
+        self._contact_start: list[np.ndarray] = []
+        self._moving = 0
+        self._prev_follow: float | None = None
 
     def reset(self) -> None:
         """Forget the history (a new episode)."""
@@ -225,6 +260,19 @@ class SlipDetector:
         self._shown = SlipState.NONE
         self._pending = SlipState.NONE
         self._count = 0
+        self._forget_contact()
+
+    def use_filter(self, filt: SlipFilter | None) -> None:
+        """Decide with ``filt`` (anything with ``reset()`` and ``update(features)`` returning
+        (state, belief, probabilities)), e.g. a recorder while fitting; None: the rules."""
+        self._filter = filt
+
+    def _forget_contact(self) -> None:
+        self._contact_start = []
+        self._moving = 0
+        self._prev_follow = None
+        if self._filter is not None:
+            self._filter.reset()
 
     def update(
         self,
@@ -266,6 +314,7 @@ class SlipDetector:
         disp = None if track is None else track.displacement_px
         if not contact.contact or contact.centroid_px is None:
             self._hist.clear()
+            self._forget_contact()
             return SlipEstimate(SlipState.NONE, 1.0, displacement_px=disp)
         angle = contact.line.angle_rad if contact.line is not None else None
         cur = np.asarray(contact.centroid_px, np.float64)
@@ -284,6 +333,8 @@ class SlipDetector:
             flow_max_px=float(flow.max()) if n_in else 0.0,
             displacement_px=disp,
         )
+        if self._filter is not None:
+            return self._learned(self._filter, est, contact, track, inside)
         if len(self._hist) < 2 or n_in < 2:
             return est
         # the window: ``window`` frames back, longer (up to ``max_window``) while the
@@ -320,7 +371,7 @@ class SlipDetector:
         p1 = snap.markers[core]
         # Dong et al. against the reference: a rigid fit to the markers that stick (seeded
         # by the most displaced ones, the presumed stick region), residuals over the core.
-        following, res, gel_shift = _robust_rigid(ref, p1, cfg)
+        following, res, gel_shift = robust_rigid(ref, p1, cfg)
         est.residual_px = float(res.max())
         est.n_residual = int((~following).sum())
         frac = float(following.mean())
@@ -333,7 +384,7 @@ class SlipDetector:
             contact_motion = cur - old.centroid
         else:
             contact_motion = np.asarray(contact_motion_px, np.float64).reshape(2)
-        pred = (p0 - old.centroid) @ _rot(rot).T + old.centroid + contact_motion - p0
+        pred = (p0 - old.centroid) @ rot_matrix(rot).T + old.centroid + contact_motion - p0
         est.contact_motion_px = (float(contact_motion[0]), float(contact_motion[1]))
         delta = p1 - p0
         med = np.median(delta, axis=0)
@@ -358,7 +409,7 @@ class SlipDetector:
             # the gel stays behind: sliding. Fresh gel entering the contact at the leading
             # edge sticks for a moment; while that share is large a stick region remains.
             frames = max(back, 1)
-            est.entering_fraction = _entering_fraction(contact, contact_motion / frames)
+            est.entering_fraction = entering_fraction(contact, contact_motion / frames)
             if est.entering_fraction < cfg.entering_fraction:
                 est.state = SlipState.GROSS
             else:
@@ -380,43 +431,76 @@ class SlipDetector:
         est.confidence = float(np.clip(0.5 + 0.5 * margin, 0.0, 1.0) * quality)
         return est
 
+    def _learned_features(
+        self, est: SlipEstimate, contact: ContactEstimate, track: MarkerTrack, inside: np.ndarray
+    ) -> np.ndarray:
+        cfg = self.config
+        cur = self._hist[-1].centroid
+        if len(self._contact_start) < 4:
+            self._contact_start.append(cur)
+        w = min(cfg.window, len(self._hist) - 1)
+        ref = track.ref_px[inside].astype(np.float64)
+        now = self._hist[-1].markers[inside]
+        old = prev = None
+        imprint = 0.0
+        if w >= 1:
+            old_snap = self._hist[-1 - w]
+            prev_snap = self._hist[-2]
+            shape = track.markers_px.shape
+            if (
+                old_snap.markers is not None
+                and prev_snap.markers is not None
+                and old_snap.markers.shape == shape
+                and prev_snap.markers.shape == shape
+            ):
+                old = old_snap.markers[inside]
+                prev = prev_snap.markers[inside]
+                motion = cur - old_snap.centroid
+                imprint = float(math.hypot(motion[0], motion[1]))
+                est.contact_motion_px = (float(motion[0]), float(motion[1]))
+                if len(now):
+                    med = np.median(now - old, axis=0)
+                    est.marker_motion_px = (float(med[0]), float(med[1]))
+        net = cur - self._contact_start[-1]
+        x, fol, res, growth = frame_features(
+            ref,
+            now,
+            old,
+            prev,
+            max(w, 1),
+            imprint,
+            float(math.hypot(net[0], net[1])),
+            contact.line is not None,
+            self._moving,
+            self._prev_follow,
+            cfg.residual_px,
+            cfg.follow_tolerance,
+        )
+        if math.isfinite(fol):
+            self._prev_follow = fol
+            est.follow_fraction = fol
+            est.residual_px = res
+        if x[FEATURE_INDEX["moving"]] > 0:
+            self._moving += 1
+        est.growth_fraction = growth
+        if old is not None and imprint > 0:
+            est.follow_ratio = float(x[FEATURE_INDEX["top_r"]])
+        return x
 
-def _entering_fraction(contact: ContactEstimate, velocity_px: np.ndarray) -> float:
-    """Share of the contact core swept anew per frame when the contact moves by
-    ``velocity_px`` (du, dv) per frame: speed x the core's width across the motion / area."""
-    core = contact.core_small if contact.core_small is not None else contact.mask_small
-    ys, xs = np.nonzero(core)
-    speed = float(np.hypot(*velocity_px))
-    if len(ys) < 3 or speed == 0:
-        return 0.0
-    s = contact.scale
-    area = len(ys) * s * s
-    cov = np.cov(np.stack([xs, ys]).astype(np.float64)) * s * s
-    normal = np.array([-velocity_px[1], velocity_px[0]]) / speed
-    width = 4.0 * math.sqrt(max(float(normal @ cov @ normal), 0.0)) + s
-    return speed * width / area
-
-
-def _robust_rigid(
-    src: np.ndarray, dst: np.ndarray, cfg: SlipConfig
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """Rigid fit dst ~ src R^T + t to the markers that move together with the most
-    displaced ones; returns (following mask, residuals, median fitted shift px)."""
-    disp = np.linalg.norm(dst - src, axis=1)
-    sel = disp >= np.percentile(disp, 60)
-    if sel.sum() < 3:
-        sel = np.ones(len(src), bool)
-    res = np.zeros(len(src))
-    shift = 0.0
-    for _ in range(3):
-        r, t = fit_rigid_2d(src[sel], dst[sel])
-        fitted = src @ r.T + t
-        res = np.linalg.norm(fitted - dst, axis=1)
-        shift = float(np.median(np.linalg.norm(fitted - src, axis=1)[sel]))
-        tau = max(cfg.residual_px, cfg.follow_tolerance * shift)
-        new_sel = res <= tau
-        if new_sel.sum() < 3 or np.array_equal(new_sel, sel):
-            break
-        sel = new_sel
-    tau = max(cfg.residual_px, cfg.follow_tolerance * shift)
-    return res <= tau, res, shift
+    def _learned(
+        self,
+        filt: SlipFilter,
+        est: SlipEstimate,
+        contact: ContactEstimate,
+        track: MarkerTrack,
+        inside: np.ndarray,
+    ) -> SlipEstimate:
+        """State from the fitted classifier over this frame's evidence, filtered causally."""
+        x = self._learned_features(est, contact, track, inside)
+        state, belief, p = filt.update(x)
+        est.state = SlipState(state)
+        quality = min(1.0, est.n_contact_markers / self.config.min_markers)
+        est.confidence = float(belief * quality)
+        est.features = x
+        est.probabilities = (float(p[0]), float(p[1]), float(p[2]))
+        return est

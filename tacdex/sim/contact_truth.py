@@ -47,7 +47,9 @@ def _line_through(shape: Shape, X_SO: np.ndarray) -> tuple[np.ndarray, np.ndarra
     R, c = X_SO[:3, :3], X_SO[:3, 3]
     if isinstance(shape, Box):
         V = shape.vertices() @ R.T + c
-        a, b = min(shape.edges(), key=lambda e: max(V[e[0], 2], V[e[1], 2]))
+        E = np.asarray(shape.edges())
+        # The lowest edge: the first with the least max-end height (as min() with a key).
+        a, b = E[int(np.argmin(np.maximum(V[E[:, 0], 2], V[E[:, 1], 2])))]
         d = V[b, :2] - V[a, :2]
         return (V[a, :2], d) if np.linalg.norm(d) > 1e-9 else None
     if isinstance(shape, Cylinder):

@@ -14,33 +14,105 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+Box = tuple[int, int, int, int]
 
-def gaussian(img: np.ndarray, sigma_px: float) -> np.ndarray:
+
+def gaussian(img: np.ndarray, sigma_px: float, support: Box | None = None) -> np.ndarray:
     """Gaussian blur with replicated borders (``sigma_px`` in pixels), float32 in and out.
 
     Wide kernels run two pyramid levels down (each ``pyrDown`` is itself a Gaussian of
     variance 1 in its input's pixels), finish the blur there and come back up the pyramid:
     within a few percent of the peak for the smooth fields blurred here, and 5-10x faster.
+    ``support`` = (row0, row1, col0, col1), half-open: a box outside which ``img`` is zero
+    (the first pyramid steps then skip the zeros; the same result to float32 rounding).
     """
-    coarse = _coarse_blur(img, sigma_px)
+    coarse = _coarse_blur(img, sigma_px, support)
     if coarse is None:
         k = int(2 * round(3 * sigma_px) + 1)
         return cv2.GaussianBlur(img, (k, k), sigma_px, borderType=cv2.BORDER_REPLICATE)
     return _pyramid_up(coarse, img.shape[:2])
 
 
-def _coarse_blur(img: np.ndarray, sigma_px: float) -> np.ndarray | None:
-    """The blur of ``img`` two pyramid levels down, or None where the kernel is too narrow."""
-    h, w = img.shape[:2]
+def _coarse_rest(sigma_px: float, shape: tuple[int, ...]) -> float | None:
+    """Variance (coarse px^2) left for the blur two pyramid levels down, or None."""
     # pyrDown twice and pyrUp twice each add a variance of 1 + 4 (input pixels^2).
     rest = sigma_px**2 - 10.0
-    if rest < 16.0 or min(h, w) < 16:
+    if rest < 16.0 or min(shape[0], shape[1]) < 16:
         return None
-    b = cv2.BORDER_REPLICATE
-    small = cv2.pyrDown(cv2.pyrDown(img, borderType=b), borderType=b)
+    return rest
+
+
+def _coarse_blur(img: np.ndarray, sigma_px: float, support: Box | None = None) -> np.ndarray | None:
+    """The blur of ``img`` two pyramid levels down, or None where the kernel is too narrow.
+
+    ``support``: see :func:`gaussian`.
+    """
+    rest = _coarse_rest(sigma_px, img.shape)
+    if rest is None:
+        return None
+    h, w = img.shape[:2]
+    window = _window(support, h, w)
+    if window is None:
+        b = cv2.BORDER_REPLICATE
+        small = cv2.pyrDown(cv2.pyrDown(img, borderType=b), borderType=b)
+    else:
+        r0, r1, c0, c1 = window
+        small = _pyramid_down_window(img[r0:r1, c0:c1], window, (h, w))
+    return _finish_blur(small, rest)
+
+
+def _coarse_rest(sigma_px: float, shape: tuple[int, ...]) -> float | None:
+    """Variance (px^2) left for the blur two pyramid levels down, or None if too narrow."""
+    # pyrDown twice and pyrUp twice each add a variance of 1 + 4 (input pixels^2).
+    rest = sigma_px**2 - 10.0
+    if rest < 16.0 or min(shape[0], shape[1]) < 16:
+        return None
+    return rest
+
+
+def _finish_blur(small: np.ndarray, rest: float) -> np.ndarray:
+    """The rest of the blur (variance ``rest`` in full-resolution px^2) on the coarse grid."""
     s = np.sqrt(rest) / 4.0
     k = int(2 * round(3 * s) + 1)
-    return cv2.GaussianBlur(small, (k, k), s, borderType=b)
+    return cv2.GaussianBlur(small, (k, k), s, borderType=cv2.BORDER_REPLICATE)
+
+
+#: Zero rows / columns kept around a support box so that the pyramid's replicated borders
+#: of the cut-out window see zeros, as the whole image's filters do there.
+_MARGIN = 8
+
+
+def _window(support: Box | None, h: int, w: int) -> Box | None:
+    """The window (row0, row1, col0, col1) filtered for a support box in an h x w image,
+    or None to filter the whole image.
+
+    The window starts on multiples of 4, so it maps onto both coarse grids exactly, and
+    keeps :data:`_MARGIN` zeros around the support (or reaches the image's edge), so its
+    replicated borders repeat zeros as the whole image's filters see zeros there: the
+    coarse result is the whole image's (to float32 rounding: SIMD and scalar code paths
+    round a few pixels differently).
+    """
+    if support is None:
+        return None
+    r0, r1, c0, c1 = support
+    r0, c0 = max(r0 - _MARGIN, 0) & ~3, max(c0 - _MARGIN, 0) & ~3
+    r1, c1 = min(r1 + _MARGIN, h), min(c1 + _MARGIN, w)
+    if r1 - r0 < 16 or c1 - c0 < 16 or (r1 - r0) * (c1 - c0) > 0.8 * h * w:
+        return None
+    return r0, r1, c0, c1
+
+
+def _pyramid_down_window(part: np.ndarray, window: Box, shape: tuple[int, int]) -> np.ndarray:
+    """Two ``pyrDown`` steps of an h x w image that is zero outside ``window``, from the
+    window's content ``part`` alone."""
+    b = cv2.BORDER_REPLICATE
+    h, w = shape
+    r0, _, c0, _ = window
+    down = cv2.pyrDown(cv2.pyrDown(part, borderType=b), borderType=b)
+    h2, w2 = (((h + 1) // 2) + 1) // 2, (((w + 1) // 2) + 1) // 2
+    small = np.zeros((h2, w2, *part.shape[2:]), part.dtype)
+    small[r0 // 4 : r0 // 4 + down.shape[0], c0 // 4 : c0 // 4 + down.shape[1]] = down
+    return small
 
 
 def _pyramid_up(small: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -73,20 +145,76 @@ def spread(
 
     Inside ``mask`` the field is kept as is; outside it is G*u / max(G*mask, floor): the
     kernel's normalised extrapolation, fading as the mask's influence does. Returns the
-    spread (fx, fy), same shapes (float32). The ratio is formed on the blur's coarse grid
-    (it is as smooth as the blur) and only the two field channels come back up.
+    spread (fx, fy), same shapes (float32). See :func:`spread_points`.
     """
-    stack = cv2.merge([ux, uy, mask.astype(np.float32)])
-    coarse = _coarse_blur(stack, sigma_px)
-    if coarse is None:
-        k = int(2 * round(3 * sigma_px) + 1)
-        coarse = cv2.GaussianBlur(stack, (k, k), sigma_px, borderType=cv2.BORDER_REPLICATE)
-    inv = 1.0 / np.maximum(coarse[..., 2:3], np.float32(floor))
-    field = np.ascontiguousarray(coarse[..., :2] * inv)
-    if field.shape[:2] != mask.shape:
-        field = _pyramid_up(field, mask.shape)
-    fx = np.ascontiguousarray(field[..., 0])
-    fy = np.ascontiguousarray(field[..., 1])
-    np.copyto(fx, ux, where=mask)
-    np.copyto(fy, uy, where=mask)
-    return fx, fy
+    rows, cols = np.nonzero(mask)
+    u = np.stack([ux[rows, cols], uy[rows, cols]], axis=1).astype(np.float32)
+    field = spread_points(mask.shape, rows, cols, u, sigma_px, floor)
+    return np.ascontiguousarray(field[..., 0]), np.ascontiguousarray(field[..., 1])
+
+
+def spread_points(
+    shape: tuple[int, int],
+    rows: np.ndarray,
+    cols: np.ndarray,
+    u: np.ndarray,
+    sigma_px: float,
+    floor: float = 0.5,
+    support: Box | None = None,
+    scratch: tuple[np.ndarray, int, int] | None = None,
+) -> np.ndarray:
+    """:func:`spread` of a field given at the mask's pixels only; returns h x w x 2 float32.
+
+    Args:
+        shape: (h, w) of the region (px).
+        rows, cols: the mask's pixels (int arrays, no repeats).
+        u: len(rows) x 2 field (ux, uy) at those pixels (any unit; the result has it).
+        sigma_px: the gel kernel's sigma (px).
+        floor: lower bound of the normalising weight G*mask.
+        support: a box (row0, row1, col0, col1), half-open, that holds every mask pixel
+            (see :func:`gaussian`).
+        scratch: ``(buffer, row0, col0)``: a zero float32 H x W x 3 buffer that holds the
+            region at (row0, col0); used (and left zero) instead of a new array.
+
+    The ratio G*u / max(G*mask, floor) is formed on the blur's coarse grid (it is as smooth
+    as the blur) and only the two field channels come back up; the mask's pixels keep ``u``.
+    """
+    h, w = shape
+    rest = _coarse_rest(sigma_px, shape)
+    window = _window(support, h, w) if rest is not None else None
+    r0, r1, c0, c1 = window if window is not None else (0, h, 0, w)
+    if scratch is None:
+        buf, o_r, o_c = np.zeros((r1 - r0, c1 - c0, 3), np.float32), -r0, -c0
+    else:
+        buf, o_r, o_c = scratch
+    at = ((rows + o_r) * buf.shape[1] + (cols + o_c)) * 3
+    flat = buf.reshape(-1)
+    flat[at] = u[:, 0]
+    flat[at + 1] = u[:, 1]
+    flat[at + 2] = 1.0
+    try:
+        part = buf[o_r + r0 : o_r + r1, o_c + c0 : o_c + c1]
+        if window is not None:
+            # Only the window around the mask is filtered (see _window).
+            coarse = _finish_blur(_pyramid_down_window(part, window, shape), rest)
+        else:
+            coarse = _coarse_blur(part, sigma_px)
+            if coarse is None:
+                k = int(2 * round(3 * sigma_px) + 1)
+                coarse = cv2.GaussianBlur(part, (k, k), sigma_px, borderType=cv2.BORDER_REPLICATE)
+    finally:
+        if scratch is not None:
+            flat[at] = 0.0
+            flat[at + 1] = 0.0
+            flat[at + 2] = 0.0
+    inv = 1.0 / np.maximum(coarse[..., 2], np.float32(floor))
+    field = np.empty((*coarse.shape[:2], 2), np.float32)
+    np.multiply(coarse[..., 0], inv, out=field[..., 0])
+    np.multiply(coarse[..., 1], inv, out=field[..., 1])
+    if field.shape[:2] != (h, w):
+        field = _pyramid_up(field, (h, w))
+    flat = field.reshape(-1)
+    at = (rows * w + cols) * 2
+    flat[at] = u[:, 0]
+    flat[at + 1] = u[:, 1]
+    return field

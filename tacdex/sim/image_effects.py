@@ -55,11 +55,20 @@ class ImageEffects:
         """
         if self.noise_std <= 0:
             return img
+        return self.add_noise_inplace(img.copy(), reference)
+
+    def add_noise_inplace(self, img: np.ndarray, reference: bool = False) -> np.ndarray:
+        """:meth:`add_noise` written into ``img`` itself (H x W x 3 uint8); returns ``img``.
+
+        The same random draws and bytes as :meth:`add_noise`, without a new frame-sized array.
+        """
+        if self.noise_std <= 0:
+            return img
         H, W = self.shape
         if reference:
             k, dv, du = 0, 0, 0
         else:
             k = int(self.rng.integers(_BANK))
-            dv, du = (int(v) for v in self.rng.integers(0, _PAD, 2))
-        out = cv2.add(img, self._pos[k, dv : dv + H, du : du + W])
-        return cv2.subtract(out, self._neg[k, dv : dv + H, du : du + W], dst=out)
+            dv, du = self.rng.integers(0, _PAD, 2).tolist()
+        cv2.add(img, self._pos[k, dv : dv + H, du : du + W], dst=img)
+        return cv2.subtract(img, self._neg[k, dv : dv + H, du : du + W], dst=img)

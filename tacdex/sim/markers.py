@@ -56,31 +56,89 @@ def marker_layer(shape: tuple[int, int], centres_px: np.ndarray, radius_px: floa
 
 
 def sample_field(field: np.ndarray, pts_px: np.ndarray) -> np.ndarray:
-    """Bilinear samples of an H x W (x C) field at sub-pixel points (u, v): M (x C)."""
+    """Bilinear samples of an H x W (x C) field at sub-pixel points (u, v): M (x C).
+
+    Points are clamped to the field; on its last row / column the sample is that edge's
+    value (the interpolation cell is the one just inside).
+    """
     H, W = field.shape[:2]
-    u = np.clip(pts_px[:, 0], 0, W - 1.000001)
-    v = np.clip(pts_px[:, 1], 0, H - 1.000001)
-    u0 = np.floor(u).astype(np.int64)
-    v0 = np.floor(v).astype(np.int64)
-    fu = u - u0
-    fv = v - v0
+    u = np.clip(pts_px[:, 0], 0, W - 1)
+    v = np.clip(pts_px[:, 1], 0, H - 1)
+    u0 = np.minimum(np.floor(u).astype(np.int64), max(W - 2, 0))
+    v0 = np.minimum(np.floor(v).astype(np.int64), max(H - 2, 0))
+    return _bilinear(field, u0, v0, u - u0, v - v0)
+
+
+def _bilinear(
+    field: np.ndarray, u0: np.ndarray, v0: np.ndarray, fu: np.ndarray, fv: np.ndarray
+) -> np.ndarray:
+    """Bilinear interpolation of ``field`` in the cells (u0, v0) at fractions (fu, fv)."""
+    H, W = field.shape[:2]
+    u1 = u0 + 1 if W > 1 else u0
+    v1 = v0 + 1 if H > 1 else v0
     if field.ndim == 3:
         fu, fv = fu[:, None], fv[:, None]
     f00 = field[v0, u0]
-    f01 = field[v0, u0 + 1]
-    f10 = field[v0 + 1, u0]
-    f11 = field[v0 + 1, u0 + 1]
+    f01 = field[v0, u1]
+    f10 = field[v1, u0]
+    f11 = field[v1, u1]
     return (f00 * (1 - fu) + f01 * fu) * (1 - fv) + (f10 * (1 - fu) + f11 * fu) * fv
 
 
-def warp_layer(
-    layer: np.ndarray, dx_px: np.ndarray, dy_px: np.ndarray, roi: tuple[slice, slice]
-) -> np.ndarray:
-    """The marker layer inside ``roi`` after the surface moved by (dx_px, dy_px) (ROI, px).
+class FieldSampler:
+    """Bilinear samples of ROI fields at fixed points (the rest markers), set up once.
 
-    Inverse warp: output(x) = layer(x - d(x)), with linear interpolation.
+    Args:
+        pts_px: M x 2 sample points (u, v) in image pixels.
+
+    :meth:`sample` gives the same numbers as :func:`sample_field` at the points that lie
+    in the ROI, with the points' cells and fractions computed once.
     """
-    rs, cs = roi
-    map_x = np.arange(cs.start, cs.stop, dtype=np.float32)[None, :] - dx_px
-    map_y = np.arange(rs.start, rs.stop, dtype=np.float32)[:, None] - dy_px
-    return cv2.remap(layer, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def __init__(self, pts_px: np.ndarray) -> None:
+        pts = np.asarray(pts_px, dtype=np.float32)
+        self.u = pts[:, 0]
+        self.v = pts[:, 1]
+        self.u0 = np.floor(self.u).astype(np.int64)
+        self.v0 = np.floor(self.v).astype(np.int64)
+        self.fu = self.u.astype(np.float64) - self.u0
+        self.fv = self.v.astype(np.float64) - self.v0
+
+    def sample(self, field: np.ndarray, roi: tuple[slice, slice]) -> tuple[np.ndarray, np.ndarray]:
+        """``(inside, values)``: which points lie in ``roi`` and the field (h x w x C) there."""
+        rs, cs = roi
+        inside = (self.u >= cs.start) & (self.u <= cs.stop - 1)
+        inside &= self.v >= rs.start
+        inside &= self.v <= rs.stop - 1
+        h, w = field.shape[:2]
+        u0 = self.u0[inside] - cs.start
+        v0 = self.v0[inside] - rs.start
+        fu = self.fu[inside]
+        fv = self.fv[inside]
+        # A point on the ROI's last column / row: interpolate in the cell just inside.
+        if w > 1 and u0.max(initial=0) > w - 2:
+            edge = u0 > w - 2
+            u0, fu = np.where(edge, w - 2, u0), np.where(edge, 1.0, fu)
+        if h > 1 and v0.max(initial=0) > h - 2:
+            edge = v0 > h - 2
+            v0, fv = np.where(edge, h - 2, v0), np.where(edge, 1.0, fv)
+        if field.ndim == 3:
+            fu, fv = fu[:, None], fv[:, None]
+        flat = field.reshape(h * w, -1) if field.ndim == 3 else field.reshape(-1)
+        at = v0 * w + u0
+        f00 = flat[at]
+        f01 = flat[at + 1]
+        at += w
+        f10 = flat[at]
+        f11 = flat[at + 1]
+        gu = 1 - fu
+        return inside, (f00 * gu + f01 * fu) * (1 - fv) + (f10 * gu + f11 * fu) * fv
+
+
+def pixel_grid(shape: tuple[int, int]) -> np.ndarray:
+    """H x W x 2 float32 image of each pixel's own (u, v) coordinates (px)."""
+    H, W = shape
+    grid = np.empty((H, W, 2), np.float32)
+    grid[..., 0] = np.arange(W, dtype=np.float32)[None, :]
+    grid[..., 1] = np.arange(H, dtype=np.float32)[:, None]
+    return grid

@@ -302,7 +302,16 @@ class PalmWorld:
 
     def palm_pose(self, palm: int) -> np.ndarray:
         """Measured palm pose X_WP (4 x 4, m): the sensor frame S of its GelSlim."""
-        return self.palms[palm].sensor.X_WS()
+        sensor = self.palms[palm].sensor
+        return self._base_pose(self.palms[palm].body) @ sensor.X_BS
+
+    def _base_pose(self, body: int) -> np.ndarray:
+        """World pose (4 x 4, m) of a body's base, from pybullet's own quaternion map."""
+        pos, quat = self._pb.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        X = np.eye(4)
+        X[:3, :3] = np.reshape(self._pb.getMatrixFromQuaternion(quat), (3, 3))
+        X[:3, 3] = pos
+        return X
 
     def read(self, palm: int, t_s: float | None = None) -> TactileFrame:
         """Render palm ``palm``'s GelSlim frame now (``t_s`` defaults to the simulated time)."""
@@ -325,9 +334,7 @@ class PalmWorld:
     # -- box (ground truth: evaluation and oracle only) --------------------------------
     def box_pose(self) -> np.ndarray:
         """Ground-truth box pose X_WO (4 x 4, m). For evaluation / oracle mode only."""
-        from tacdex.sim.pybullet_sensor import body_pose
-
-        return body_pose(self.client, self.box)
+        return self._base_pose(self.box)
 
     def box_velocity(self) -> tuple[np.ndarray, np.ndarray]:
         """Ground-truth linear (m/s) and angular (rad/s) box velocity."""
@@ -357,6 +364,22 @@ class PalmWorld:
 
 
 def _pos_quat(X: np.ndarray) -> tuple[list[float], list[float]]:
-    from tacdex.sim.transforms import to_pos_quat
+    """Position (m) and unit quaternion (x, y, z, w) of a rigid pose (Shepperd's method).
 
-    return to_pos_quat(X)
+    Plain float arithmetic: the loop commands both palms at every physics step.
+    """
+    m = X[:3, :3].tolist()
+    tr = m[0][0] + m[1][1] + m[2][2]
+    if tr > 0.0:
+        r = 2.0 * math.sqrt(tr + 1.0)
+        q = [(m[2][1] - m[1][2]) / r, (m[0][2] - m[2][0]) / r, (m[1][0] - m[0][1]) / r, r / 4]
+    else:
+        i = max(range(3), key=lambda a: m[a][a])
+        j, k = (i + 1) % 3, (i + 2) % 3
+        r = 2.0 * math.sqrt(max(1.0 + m[i][i] - m[j][j] - m[k][k], 1e-300))
+        q = [0.0, 0.0, 0.0, (m[k][j] - m[j][k]) / r]
+        q[i] = r / 4
+        q[j] = (m[j][i] + m[i][j]) / r
+        q[k] = (m[k][i] + m[i][k]) / r
+    norm = math.sqrt(sum(v * v for v in q))
+    return [float(v) for v in X[:3, 3]], [v / norm for v in q]

@@ -11,6 +11,7 @@ a camera render.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -21,14 +22,49 @@ from tacdex.sim.config import ImageOptions, SensorConfig, gelslim3
 from tacdex.sim.contact_truth import contact_line, slip_state
 from tacdex.sim.frame import TactileFrame
 from tacdex.sim.image_effects import ImageEffects
-from tacdex.sim.markers import marker_grid_px, marker_layer, sample_field, warp_layer
+from tacdex.sim.markers import (
+    FieldSampler,
+    marker_grid_px,
+    marker_layer,
+    pixel_grid,
+)
 from tacdex.sim.shading import Shader
 from tacdex.sim.shapes import Shape
 from tacdex.sim.shear import ShearMemory
 from tacdex.sim.transforms import invert
 
 Roi = tuple[slice, slice]
-_DILATE = np.ones((5, 5), np.uint8)
+
+
+class Region(NamedTuple):
+    """Where an object may touch the gel: a bounding ROI (image rows, columns) and the mask
+    of candidate pixels in it (uint8, 0 / 1)."""
+
+    roi: Roi
+    mask: np.ndarray
+
+
+#: Band cover of a contact: strips of about this length (px), at most this many, used
+#: when they cover less than this fraction of the bounding box.
+_STRIP_PX = 30
+_MAX_STRIPS = 12
+_BLOCK_BITS = 3
+_BLOCK = 1 << _BLOCK_BITS
+_BAND_GAIN = 0.85
+_GROW = np.array([[-1.5, -1.5], [-1.5, 1.5], [1.5, -1.5], [1.5, 1.5]])
+
+
+def _zeros_outside(shape: tuple[int, int], roi: Roi | None) -> np.ndarray:
+    """A new float32 image, zero outside ``roi`` and left unset inside it."""
+    if roi is None:
+        return np.zeros(shape, np.float32)
+    out = np.empty(shape, np.float32)
+    rs, cs = roi
+    out[: rs.start] = 0.0
+    out[rs.stop :] = 0.0
+    out[rs, : cs.start] = 0.0
+    out[rs, cs.stop :] = 0.0
+    return out
 
 
 def _union(a: Roi | None, b: Roi | None) -> Roi | None:
@@ -61,6 +97,8 @@ class GelSlimModel:
         self.options = options or ImageOptions()
         cfg = self.config
         H, W = cfg.shape
+        self._shape = (H, W)
+        self._centre = np.array([(W - 1) / 2, (H - 1) / 2])
         self.m_per_px = cfg.m_per_px
         self.x_m = ((np.arange(W) - (W - 1) / 2) * self.m_per_px).astype(np.float32)
         self.y_m = ((np.arange(H) - (H - 1) / 2) * self.m_per_px).astype(np.float32)
@@ -73,19 +111,24 @@ class GelSlimModel:
         # markers' transmission; the gain's 1/128 steps sit far below the sensor noise.
         self._illum128 = np.clip(self.effects.illumination * 128.0 + 0.5, 0, 255).astype(np.uint8)
         self.markers_ref_px = marker_grid_px(cfg)
+        self._sampler = FieldSampler(self.markers_ref_px)
         coverage = marker_layer(
             cfg.shape, self.markers_ref_px, cfg.marker_radius_mm / cfg.mm_per_px
         )
         self._layer = np.clip(255.0 * (1.0 - cfg.marker_darkness * coverage) + 0.5, 0, 255).astype(
             np.uint8
         )
-        flat = np.ascontiguousarray(np.broadcast_to(self.shader.flat_color, (H, W, 3)))
-        self._clean_ref = self._compose(flat, self._layer, (slice(0, H), slice(0, W)))
+        self._flat = np.ascontiguousarray(np.broadcast_to(self.shader.flat_color, (H, W, 3)))
+        self._clean_ref = self._compose(self._flat, self._layer, (slice(0, H), slice(0, W)))
         self.rgb_ref = self.effects.add_noise(self._clean_ref, reference=True)
         self.shear = ShearMemory(
             cfg.shape, self.x_m, self.y_m, cfg.shear_stiffness_n_per_m3, self.m_per_px**2
         )
-        self._field: tuple[Roi, np.ndarray, np.ndarray] | None = None
+        self._grid = pixel_grid(cfg.shape)
+        # Zero scratch images (penetration; spread field and weight), zero between frames.
+        self._pen_buf = np.zeros((H, W), np.float32)
+        self._stack_buf = np.zeros((H, W, 3), np.float32)
+        self._field: Region | None = None
         self._prev_X: np.ndarray | None = None
         self._prev_roi: Roi | None = None
 
@@ -96,28 +139,108 @@ class GelSlimModel:
         self._prev_X = None
         self._prev_roi = None
 
-    def _compose(self, shade: np.ndarray, transmission: np.ndarray, roi: Roi) -> np.ndarray:
-        """Camera image (uint8) from the shading and the markers' transmission (uint8)."""
-        gain = cv2.multiply(self._illum128[roi], transmission, scale=1.0 / 255.0)
-        return cv2.multiply(shade, cv2.merge([gain, gain, gain]), scale=1.0 / 128.0)
+    def _compose(
+        self, shade: np.ndarray, transmission: np.ndarray, roi: Roi, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Camera image (uint8) from the shading and the markers' transmission (uint8).
 
-    def _contact_region(self, shape: Shape, X_SO: np.ndarray) -> tuple[Roi, np.ndarray] | None:
+        Written into ``out`` (h x w x 3 uint8, e.g. a view of the frame) when given.
+        """
+        gain = cv2.multiply(self._illum128[roi], transmission, scale=1.0 / 255.0)
+        gain3 = cv2.cvtColor(gain, cv2.COLOR_GRAY2RGB)
+        if out is None:
+            return cv2.multiply(shade, gain3, scale=1.0 / 128.0)
+        return cv2.multiply(shade, gain3, dst=out, scale=1.0 / 128.0)
+
+    def _contact_region(self, shape: Shape, X_SO: np.ndarray) -> Region | None:
         """Bounding ROI of the pixels the object may penetrate, and a mask of them in it."""
         pts = shape.footprint_below(X_SO, 0.0)
         if pts is None:
             return None
-        H, W = self.config.shape
-        uv = pts / self.m_per_px + np.array([(W - 1) / 2, (H - 1) / 2])
-        u0, v0 = np.floor(uv.min(0)).astype(int) - 2
-        u1, v1 = np.ceil(uv.max(0)).astype(int) + 3
-        u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, W), min(v1, H)
+        H, W = self._shape
+        uv = pts / self.m_per_px + self._centre
+        (umin, vmin), (umax, vmax) = uv.min(0).tolist(), uv.max(0).tolist()
+        u0, v0 = max(math.floor(umin) - 2, 0), max(math.floor(vmin) - 2, 0)
+        u1, v1 = min(math.ceil(umax) + 3, W), min(math.ceil(vmax) + 3, H)
         if u1 <= u0 or v1 <= v0:
             return None
-        hull = cv2.convexHull(np.round((uv - [u0, v0]) * 16).astype(np.int32))
+        # The footprint's hull grown by 1.5 px each way: every pixel whose centre the object
+        # can reach is a candidate (the ray cast decides).
+        grown = ((uv - [u0, v0])[:, None, :] + _GROW).reshape(-1, 2)
+        hull = cv2.convexHull(np.round(grown * 16).astype(np.int32))
         mask = np.zeros((v1 - v0, u1 - u0), np.uint8)
         cv2.fillConvexPoly(mask, hull, 1, cv2.LINE_8, 4)
-        mask = cv2.dilate(mask, _DILATE)
-        return (slice(v0, v1), slice(u0, u1)), mask
+        return Region((slice(v0, v1), slice(u0, u1)), mask)
+
+    def _band(self, shape: tuple[int, int], rows: np.ndarray, cols: np.ndarray) -> list[Roi]:
+        """Rectangles in a ROI of ``shape`` that cover every pixel within the kernel's reach
+        of the penetrated pixels (``rows``, ``cols``): a diagonal contact's band rather than
+        its whole bounding box.
+
+        Beyond the reach the gel is at rest (flat shading, markers in place), as it is
+        outside the ROI. The cover is a stack of full-height row strips, each as wide as
+        it needs (image filters pay per row, so rows are kept long); pixels are looked at
+        in blocks of ``_BLOCK`` px, which only widens the cover.
+        """
+        h, w = shape
+        full = [(slice(0, h), slice(0, w))]
+        n = min(_MAX_STRIPS, round(h / _STRIP_PX))
+        if n < 2:
+            return full
+        B = _BLOCK
+        nb = -(-h // B)
+        # Occupied blocks, indexed (column block, row block).
+        occupied = np.zeros((-(-w // B), nb), bool)
+        occupied.reshape(-1)[(cols >> _BLOCK_BITS) * nb + (rows >> _BLOCK_BITS)] = True
+        r = self._reach
+        cuts = [round(k * h / n) for k in range(n + 1)]
+        # Row blocks within reach of each strip.
+        lo = [max((a - r) // B, 0) for a in cuts[:-1]]
+        hi = [min(-(-(b + r) // B), nb) for b in cuts[1:]]
+        csum = np.zeros((occupied.shape[0], nb + 1), np.int32)
+        np.cumsum(occupied, axis=1, out=csum[:, 1:])
+        hit = csum[:, hi] > csum[:, lo]  # (column blocks, strips)
+        first = hit.argmax(axis=0).tolist()
+        last = (hit.shape[0] - 1 - hit[::-1].argmax(axis=0)).tolist()
+        rects, area = [], 0
+        for k in range(n):
+            if not hit[first[k], k]:
+                continue
+            a, b = cuts[k], cuts[k + 1]
+            c0 = max(first[k] * B - r, 0)
+            c1 = min((last[k] + 1) * B + r, w)
+            rects.append((slice(a, b), slice(c0, c1)))
+            area += (b - a) * (c1 - c0)
+        return rects if area < _BAND_GAIN * h * w else full
+
+    def _draw(
+        self,
+        rgb: np.ndarray,
+        depth_mm: np.ndarray,
+        field: np.ndarray,
+        work: Roi,
+        rows: np.ndarray,
+        cols: np.ndarray,
+    ) -> None:
+        """Shade the deformed gel, warp the markers and compose them into ``rgb`` over
+        ``work``; beyond the reach of the penetrated pixels (``rows``, ``cols`` in ``work``)
+        the gel keeps its rest shading and markers.
+
+        The two lookups (shading table, marker warp) run on the band only; the cheap
+        per-pixel steps run once over the whole ROI (each OpenCV call has a fixed cost).
+        """
+        rs, cs = work
+        u, v = self.shader.table_coords(depth_mm, 1e-3)
+        inverse_map = cv2.subtract(self._grid[rs, cs], field)
+        shade = self._flat[rs, cs].copy()
+        layer = self._layer[rs, cs].copy()
+        border = cv2.BORDER_REPLICATE
+        for sr, sc in self._band(depth_mm.shape, rows, cols):
+            cv2.remap(
+                self._layer, inverse_map[sr, sc], None, cv2.INTER_LINEAR, layer[sr, sc], border
+            )
+            self.shader.lookup(u[sr, sc], v[sr, sc], out=shade[sr, sc])
+        self._compose(shade, layer, work, out=rgb[rs, cs])
 
     def _padded(self, roi: Roi) -> Roi:
         H, W = self.config.shape
@@ -128,59 +251,82 @@ class GelSlimModel:
         )
 
     def _penetration(
-        self, shape: Shape, X_SO: np.ndarray, region: tuple[Roi, np.ndarray] | None, work: Roi
-    ) -> np.ndarray:
-        """Geometric penetration (m) of the object into the undeformed gel, over ``work``."""
-        rs, cs = work
-        pen = np.zeros((rs.stop - rs.start, cs.stop - cs.start), np.float32)
+        self, shape: Shape, X_SO: np.ndarray, region: Region | None, work: Roi
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Geometric penetration (m) of the object into the undeformed gel.
+
+        Returns ``(rows, cols, depth)`` of the pixels the object penetrates (row-major
+        order): rows and columns in ``work`` and the penetration (m, float32, > 0).
+        """
+        none = np.zeros(0, np.intp)
         if region is None:
-            return pen
+            return none, none, np.zeros(0, np.float32)
+        rs, cs = work
         (crs, ccs), cmask = region
-        cr, cc = np.divmod(np.flatnonzero(cmask), cmask.shape[1])
-        cr += crs.start
-        cc += ccs.start
+        nz = cv2.findNonZero(cmask)  # (col, row) points in row-major order
+        if nz is None:
+            return none, none, np.zeros(0, np.float32)
+        nz = nz.reshape(-1, 2)
+        cr = nz[:, 1].astype(np.intp) + crs.start
+        cc = nz[:, 0].astype(np.intp) + ccs.start
         z = shape.lowest_surface_z(X_SO, self.x_m[cc], self.y_m[cr])
         hit = np.isfinite(z) & (z < 0)
-        pen[cr[hit] - rs.start, cc[hit] - cs.start] = -z[hit]
-        peak_mm = float(pen.max()) * 1e3
+        r, c, d = cr[hit] - rs.start, cc[hit] - cs.start, -z[hit]
+        peak_mm = float(d.max()) * 1e3 if len(d) else 0.0
         if peak_mm >= self.config.gel_thickness_mm:
             raise SimulationError(
                 f"object penetrates {peak_mm:.3f} mm, through the "
                 f"{self.config.gel_thickness_mm} mm gel"
             )
-        return pen
+        return r, c, d
 
-    def _carried(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """Surface displacement (m) the last frame's elastic field gave these pixels."""
-        out = np.zeros((len(rows), 2), np.float32)
+    def _indentation(
+        self,
+        work: Roi,
+        rows: np.ndarray,
+        cols: np.ndarray,
+        pen_mm: np.ndarray,
+        support: gel.Box | None,
+        depth_mm: np.ndarray,
+    ) -> np.ndarray:
+        """Gel indentation over ``work`` from the penetrated pixels (``rows``, ``cols`` in
+        ``work``, penetration ``pen_mm``): written into the frame's ``depth_mm`` (mm); returns
+        the skirt (the blurred penetration, mm) over ``work``."""
+        rs, cs = work
+        at = (rows + rs.start) * self._shape[1] + (cols + cs.start)
+        flat = self._pen_buf.reshape(-1)
+        flat[at] = pen_mm
+        try:
+            pen = self._pen_buf[rs, cs]
+            skirt = gel.gaussian(pen, self.sigma_px, support)
+            np.maximum(pen, skirt, out=depth_mm[rs, cs])
+        finally:
+            flat[at] = 0.0  # the buffer stays zero between frames
+        return skirt
+
+    def _carried(self, rows: np.ndarray, cols: np.ndarray, bounds: Roi) -> np.ndarray:
+        """Surface displacement (m) the last frame's elastic field gave these pixels.
+
+        ``bounds`` is a box (image rows, columns) that holds every (rows, cols).
+        """
         if self._field is None:
-            return out
-        (rs, cs), fx, fy = self._field
+            return np.zeros((len(rows), 2), np.float32)
+        (rs, cs), field = self._field
         r, c = rows - rs.start, cols - cs.start
-        h, w = fx.shape
-        inside = len(r) == 0 or (r.min() >= 0 and r.max() < h and c.min() >= 0 and c.max() < w)
-        sel = slice(None) if inside else (r >= 0) & (r < h) & (c >= 0) & (c < w)
-        flat = (r * w + c)[sel]
-        out[sel, 0] = fx.ravel()[flat]
-        out[sel, 1] = fy.ravel()[flat]
-        return out * np.float32(self.m_per_px)
-        out[:, 0] = fx.ravel()[flat]
-        out[:, 1] = fy.ravel()[flat]
-        return out * np.float32(self.m_per_px)
-
-    def _surface_field(
-        self, u_m: np.ndarray, local: np.ndarray, contact: np.ndarray, work: Roi
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Gel surface displacement (px) over ``work``: the contact's, spread by the gel."""
-        h, w = contact.shape
-        to_px = np.float32(1.0 / self.m_per_px)
-        ux = np.zeros((h, w), np.float32)
-        uy = np.zeros((h, w), np.float32)
-        ux.ravel()[local] = u_m[:, 0] * to_px
-        uy.ravel()[local] = u_m[:, 1] * to_px
-        fx, fy = gel.spread(ux, uy, contact, self.sigma_px)
-        self._field = (work, fx, fy)
-        return fx, fy
+        h, w = field.shape[:2]
+        flat_field = field.reshape(-1, 2)
+        to_m = np.float32(self.m_per_px)
+        if (
+            bounds[0].start >= rs.start
+            and bounds[0].stop <= rs.stop
+            and bounds[1].start >= cs.start
+            and bounds[1].stop <= cs.stop
+        ):
+            return flat_field[r * w + c] * to_m
+        out = np.zeros((len(rows), 2), np.float32)
+        sel = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+        out[sel] = flat_field[(r * w + c)[sel]]
+        return out * to_m
 
     def render(
         self,
@@ -204,32 +350,44 @@ class GelSlimModel:
         Raises :class:`~tacdex.errors.SimulationError` if the object reaches the gel's backing.
         """
         X_SO = np.asarray(X_SO, dtype=np.float64)
-        if X_SO.shape != (4, 4) or not np.all(np.isfinite(X_SO)):
+        if X_SO.shape != (4, 4) or not np.isfinite(X_SO).all():
             raise ConfigError("X_SO", X_SO, "a finite 4 x 4 pose")
         if not (math.isfinite(friction) and friction > 0):
             raise ConfigError("friction", friction, "a finite coefficient > 0")
         cfg = self.config
-        H, W = cfg.shape
+        H, W = self._shape
         region = self._contact_region(shape, X_SO)
         croi = self._padded(region[0]) if region is not None else None
         work = _union(croi, self._prev_roi)
         delta = np.eye(4) if self._prev_X is None else X_SO @ invert(self._prev_X)
         self._prev_X, self._prev_roi = X_SO, croi
-        depth_mm = np.zeros((H, W), np.float32)
+        depth_mm = _zeros_outside((H, W), work)
         contact_mask = np.zeros((H, W), bool)
         stick_mask = np.zeros((H, W), bool)
         markers_px = self.markers_ref_px.copy()
         rgb = self._clean_ref.copy()
         normal_force, shear_force, n_contact, n_slip = 0.0, np.zeros(2), 0, 0
-        line = np.full(3, np.nan)
+        line = None
         if work is not None:
             rs, cs = work
-            pen = self._penetration(shape, X_SO, region, work)
-            depth, contact = gel.indentation(pen, self.sigma_px)
-            local = np.flatnonzero(contact)
-            lr, lc = np.divmod(local, cs.stop - cs.start)
+            hr, hc, hit_pen = self._penetration(shape, X_SO, region, work)
+            # Every penetrated pixel lies in the candidate region's box.
+            support = None
+            if region is not None:
+                crs, ccs = region.roi
+                support = (
+                    crs.start - rs.start,
+                    crs.stop - rs.start,
+                    ccs.start - cs.start,
+                    ccs.stop - cs.start,
+                )
+            hit_mm = hit_pen * np.float32(1e3)
+            skirt = self._indentation(work, hr, hc, hit_mm, support, depth_mm)
+            # In contact: penetrated pixels that reach the deformed surface (see gel.py).
+            touch = hit_mm >= skirt[hr, hc]
+            lr, lc = hr[touch], hc[touch]
             rows, cols = lr + rs.start, lc + cs.start
-            p = pen.ravel()[local] * np.float32(cfg.normal_stiffness_n_per_m3)
+            p = hit_pen[touch] * np.float32(cfg.normal_stiffness_n_per_m3)
             if normal_force_n is not None and len(p):
                 if not (math.isfinite(normal_force_n) and normal_force_n >= 0):
                     raise ConfigError("normal_force_n", normal_force_n, "a finite force >= 0 (N)")
@@ -237,21 +395,27 @@ class GelSlimModel:
                     normal_force_n / (float(p.sum(dtype=np.float64)) * self.m_per_px**2)
                 )
             idx = rows * W + cols
-            sh = self.shear.update(idx, p, friction, delta, self._carried(rows, cols))
-            dx_px, dy_px = self._surface_field(sh.u_m, local, contact, work)
-            inside = (
-                (markers_px[:, 0] >= cs.start)
-                & (markers_px[:, 0] <= cs.stop - 1)
-                & (markers_px[:, 1] >= rs.start)
-                & (markers_px[:, 1] <= rs.stop - 1)
+            bounds = region[0] if region is not None else work
+
+            def carried(new: np.ndarray) -> np.ndarray:
+                return self._carried(rows[new], cols[new], bounds)
+
+            sh = self.shear.update(idx, p, friction, delta, carried)
+            field = gel.spread_points(
+                skirt.shape,
+                lr,
+                lc,
+                sh.u_m * np.float32(1.0 / self.m_per_px),
+                self.sigma_px,
+                support=support,
+                scratch=(self._stack_buf, rs.start, cs.start),
             )
-            local_px = self.markers_ref_px[inside] - np.array([cs.start, rs.start], np.float32)
-            markers_px[inside, 0] += sample_field(dx_px, local_px)
-            markers_px[inside, 1] += sample_field(dy_px, local_px)
-            layer = warp_layer(self._layer, dx_px, dy_px, work)
-            rgb[rs, cs] = self._compose(self.shader.shade(depth), layer, work)
-            np.multiply(depth, np.float32(1e3), out=depth_mm[rs, cs])
-            contact_mask[rs, cs] = contact
+            self._field = (work, field)
+            inside, moved = self._sampler.sample(field, work)
+            markers_px[inside] += moved
+            if len(hr):
+                self._draw(rgb, depth_mm[rs, cs], field, work, hr, hc)
+            contact_mask.reshape(-1)[idx] = True
             stick_mask.reshape(-1)[idx[~sh.slip]] = True
             normal_force = float(p.sum(dtype=np.float64)) * self.m_per_px**2
             shear_force = sh.force_n
@@ -259,7 +423,7 @@ class GelSlimModel:
             if n_contact:
                 line = contact_line(shape, X_SO, rows, cols, self.m_per_px)
         return TactileFrame(
-            rgb=self.effects.add_noise(rgb),
+            rgb=self.effects.add_noise_inplace(rgb),
             rgb_ref=self.rgb_ref,
             mm_per_px=cfg.mm_per_px,
             markers_px=markers_px,
@@ -269,7 +433,7 @@ class GelSlimModel:
             contact_mask=contact_mask,
             stick_mask=stick_mask,
             slip_state=int(slip_state(n_contact, n_slip)),
-            contact_line=line,
+            contact_line=np.full(3, np.nan) if line is None else line,
             normal_force_n=normal_force,
             tangential_force_n=shear_force,
             object_pose_in_sensor=X_SO.copy(),

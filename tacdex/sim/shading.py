@@ -71,10 +71,22 @@ class Shader:
 
     def shade(self, depth_m: np.ndarray) -> np.ndarray:
         """RGB shading (h x w x 3 uint8) of an indentation map (m)."""
+        return self.lookup(*self.table_coords(depth_m))
+
+    def table_coords(
+        self, depth: np.ndarray, m_per_unit: float = 1.0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Lookup-table coordinates (u, v) (h x w float32 each) of an indentation map
+        (``m_per_unit`` metres per unit of ``depth``: 1 for m, 1e-3 for mm)."""
         # Slopes of the gel surface height h = -depth, straight into table coordinates.
-        scale = -self._lut_scale / (8.0 * self.m_per_px)
+        scale = -self._lut_scale * m_per_unit / (8.0 * self.m_per_px)
         delta = (self._fine.shape[0] - 1) / 2.0
         b = cv2.BORDER_REPLICATE
-        u = cv2.Sobel(depth_m, cv2.CV_32F, 1, 0, ksize=3, scale=scale, delta=delta, borderType=b)
-        v = cv2.Sobel(depth_m, cv2.CV_32F, 0, 1, ksize=3, scale=scale, delta=delta, borderType=b)
-        return cv2.remap(self._fine, u, v, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        u = cv2.Sobel(depth, cv2.CV_32F, 1, 0, ksize=3, scale=scale, delta=delta, borderType=b)
+        v = cv2.Sobel(depth, cv2.CV_32F, 0, 1, ksize=3, scale=scale, delta=delta, borderType=b)
+        return u, v
+
+    def lookup(self, u: np.ndarray, v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """RGB (h x w x 3 uint8) at table coordinates from :meth:`table_coords` (written into
+        ``out`` when given)."""
+        return cv2.remap(self._fine, u, v, cv2.INTER_NEAREST, out, borderMode=cv2.BORDER_REPLICATE)

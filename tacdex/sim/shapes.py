@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -82,6 +83,8 @@ _EDGES = [
     for b in range(a + 1, 8)
     if np.count_nonzero(_CORNERS[a] != _CORNERS[b]) == 1
 ]
+_EDGE_A = np.array([a for a, _ in _EDGES])
+_EDGE_B = np.array([b for _, b in _EDGES])
 
 
 @dataclass(frozen=True)
@@ -108,36 +111,64 @@ class Box:
 
     def vertices(self) -> np.ndarray:
         """The 8 corners in the object frame (8 x 3, m)."""
+        return self._corners.copy()
+
+    @cached_property
+    def _corners(self) -> np.ndarray:
         return _CORNERS * self.half
+
+    @cached_property
+    def _half(self) -> tuple[float, float, float]:
+        return tuple(0.5 * float(s) for s in self.size_m)
 
     def edges(self) -> list[tuple[int, int]]:
         """Index pairs of the 12 edges into :meth:`vertices`."""
         return _EDGES
 
     def lowest_surface_z(self, X_SO: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """z (m) of the lower surface above each (x, y); +inf where the ray misses."""
-        p, d = _local_rays(X_SO, x, y)
-        lo = np.full(np.broadcast_shapes(x.shape, y.shape), -np.inf, dtype=np.float32)
-        hi = np.full_like(lo, np.inf)
+        """z (m) of the lower surface above each (x, y); +inf where the ray misses.
+
+        A vertical ray through (x, y) enters slab i of the box (|p_i| <= half_i along the
+        box's axis i) at a z that is an affine function of (x, y), and leaves it at that
+        plus the slab's thickness along the ray; the surface is where the last slab is
+        entered, if before the first is left. Evaluated in float64, returned as float32.
+        """
+        R = X_SO[:3, :3]
+        c = X_SO[:3, 3]
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        lo = hi = inside = None
         for i in range(3):
-            a, b = _slab(p[i], float(d[i]), float(self.half[i]))
-            lo = np.maximum(lo, a)
-            hi = np.minimum(hi, b)
-        return np.where(lo <= hi, lo, np.inf)
+            a, b, d = float(R[0, i]), float(R[1, i]), float(R[2, i])
+            half = self._half[i]
+            # Ray origin (x, y, 0) along axis i of the box: a x + b y + k.
+            k = -(a * float(c[0]) + b * float(c[1]) + d * float(c[2]))
+            if abs(d) < _EPS:
+                # A ray parallel to the slab: inside it everywhere or nowhere.
+                ok = np.abs(a * x + b * y + k) <= half
+                inside = ok if inside is None else inside & ok
+                continue
+            enter = (-a / d) * x + (-b / d) * y + (-(k + math.copysign(half, d)) / d)
+            leave = enter + 2.0 * half / abs(d)
+            lo = enter if lo is None else np.maximum(lo, enter)
+            hi = leave if hi is None else np.minimum(hi, leave)
+        hit = lo <= hi
+        if inside is not None:
+            hit &= inside
+        return np.where(hit, lo, np.inf).astype(np.float32)
 
     def footprint_below(self, X_SO: np.ndarray, z_max: float) -> np.ndarray | None:
         """Points (N x 2, m) whose convex hull in the x-y plane holds the part below z_max.
 
         None when no part of the box lies below ``z_max``.
         """
-        V = self.vertices() @ X_SO[:3, :3].T + X_SO[:3, 3]
-        pts = [V[V[:, 2] <= z_max]]
-        for a, b in self.edges():
-            za, zb = V[a, 2] - z_max, V[b, 2] - z_max
-            if za * zb < 0:
-                t = za / (za - zb)
-                pts.append((V[a] + t * (V[b] - V[a]))[None])
-        P = np.concatenate(pts)
+        V = self._corners @ X_SO[:3, :3].T + X_SO[:3, 3]
+        za = V[_EDGE_A, 2] - z_max
+        zb = V[_EDGE_B, 2] - z_max
+        cross = za * zb < 0
+        t = (za[cross] / (za[cross] - zb[cross]))[:, None]
+        Va, Vb = V[_EDGE_A[cross]], V[_EDGE_B[cross]]
+        P = np.concatenate([V[V[:, 2] <= z_max], Va + t * (Vb - Va)])
         if len(P) < 3:
             return None
         return P[:, :2]

@@ -14,6 +14,7 @@ The memory is kept per image pixel and updated only at the pixels in contact.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,19 +55,24 @@ class ShearMemory:
     ) -> None:
         H, W = shape
         self.width = W
-        self.u = np.zeros((H * W, 2), dtype=np.float32)
-        self.in_contact = np.zeros(H * W, dtype=bool)
-        self._idx = np.zeros(0, dtype=np.int64)
-        self._x = x_m.astype(np.float32)
-        self._y = y_m.astype(np.float32)
+        # Sensor-frame (x, y) (m) of every pixel, by flat index row * W + col.
+        self._x = np.tile(x_m.astype(np.float32), H)
+        self._y = np.repeat(y_m.astype(np.float32), W)
+        # Where each pixel sits in the last update's contact list (-1: not in contact).
+        self._pos = np.full(H * W, -1, dtype=np.int32)
         self.k_t = float(k_t)
         self.pixel_area = float(pixel_area_m2)
+        self._idx = np.zeros(0, dtype=np.int64)
+        self.reset()
 
     def reset(self) -> None:
         """Forget every anchor: the gel is at rest."""
-        self.u[self._idx] = 0.0
-        self.in_contact[self._idx] = False
+        # The pixels in contact at the last update and their anchor displacements (m);
+        # every other pixel is relaxed (u = 0).
+        self._pos[self._idx] = -1
         self._idx = np.zeros(0, dtype=np.int64)
+        self._ux = np.zeros(0, dtype=np.float32)
+        self._uy = np.zeros(0, dtype=np.float32)
 
     def update(
         self,
@@ -74,41 +80,72 @@ class ShearMemory:
         pressure_pa: np.ndarray,
         friction: float,
         delta_SO: np.ndarray,
-        carried_m: np.ndarray,
+        carried_m: np.ndarray | Callable[[np.ndarray], np.ndarray],
     ) -> ShearResult:
         """Advance the memory by one object motion and return the contact's shear state.
 
         Args:
-            idx: flat image indices (row * W + col) of the pixels in contact now.
+            idx: flat image indices (row * W + col) of the pixels in contact now (distinct).
             pressure_pa: their contact pressure (Pa).
             friction: object-gel Coulomb coefficient.
             delta_SO: 4 x 4 motion of the object in S since the last update
                 (X_SO_now @ inv(X_SO_prev)).
             carried_m: N x 2 displacement (m) the gel's elastic field gave these pixels at the
-                last update; newly touching pixels stick there.
+                last update; newly touching pixels stick there. Or a function of the N-bool
+                mask of the newly touching pixels that returns theirs (n_new x 2), so only
+                those are looked up.
         """
-        rows, cols = np.divmod(idx, self.width)
-        x = self._x[cols]
-        y = self._y[rows]
-        was = self.in_contact[idx]
-        u = np.where(was[:, None], self.u[idx], carried_m.astype(np.float32))
-        px = x + u[:, 0]
-        py = y + u[:, 1]
+        idx = np.asarray(idx, dtype=np.int64)
+        x = self._x[idx]
+        y = self._y[idx]
+        if len(self._idx):
+            at = self._pos[idx]
+            was = at >= 0
+            ux = self._ux[at]
+            uy = self._uy[at]
+        else:
+            was = np.zeros(len(idx), bool)
+            ux = np.zeros(len(idx), np.float32)
+            uy = np.zeros(len(idx), np.float32)
+        new = ~was
+        any_new = bool(new.any())
+        if any_new:  # newly touching pixels stick where the elastic field carried them
+            carried = carried_m(new) if callable(carried_m) else np.asarray(carried_m)[new]
+            carried = np.asarray(carried, dtype=np.float32)
+            ux[new] = carried[:, 0]
+            uy[new] = carried[:, 1]
         R = delta_SO[:2, :2].astype(np.float32)
         t = delta_SO[:2, 3].astype(np.float32)
-        nx = np.where(was, R[0, 0] * px + R[0, 1] * py + t[0] - x, u[:, 0])
-        ny = np.where(was, R[1, 0] * px + R[1, 1] * py + t[1] - y, u[:, 1])
-        norm = np.sqrt(nx * nx + ny * ny)
-        u_max = np.float32(friction / self.k_t) * pressure_pa.astype(np.float32)
+        px = x + ux
+        py = y + uy
+        # Sticking points follow the object's motion: n = R (x + u) + t - x.
+        nx = R[0, 0] * px
+        nx += R[0, 1] * py
+        nx += t[0]
+        nx -= x
+        ny = R[1, 0] * px
+        ny += R[1, 1] * py
+        ny += t[1]
+        ny -= y
+        if any_new:
+            nx[new] = ux[new]
+            ny[new] = uy[new]
+        norm = nx * nx
+        norm += ny * ny
+        np.sqrt(norm, out=norm)
+        u_max = np.float32(friction / self.k_t) * np.asarray(pressure_pa, dtype=np.float32)
         slip = norm > u_max
-        scale = np.where(slip, u_max / np.maximum(norm, np.float32(1e-12)), np.float32(1.0))
-        out = np.stack([nx * scale, ny * scale], axis=1)
+        if slip.any():
+            scale = np.where(slip, u_max / np.maximum(norm, np.float32(1e-12)), np.float32(1.0))
+            nx *= scale
+            ny *= scale
+        out = np.empty((len(idx), 2), np.float32)
+        out[:, 0] = nx
+        out[:, 1] = ny
         # Pixels that left the contact relax; the current ones keep their new anchors.
-        self.u[self._idx] = 0.0
-        self.in_contact[self._idx] = False
-        self.u[idx] = out
-        self.in_contact[idx] = True
-        self._idx = idx
+        self._pos[self._idx] = -1
+        self._pos[idx] = np.arange(len(idx), dtype=np.int32)
+        self._idx, self._ux, self._uy = idx, nx, ny
         k = self.k_t * self.pixel_area
-        force = out.sum(axis=0, dtype=np.float64) * k
+        force = np.array([nx.sum(dtype=np.float64), ny.sum(dtype=np.float64)]) * k
         return ShearResult(u_m=out, slip=slip, force_n=force)

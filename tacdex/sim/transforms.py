@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -38,9 +40,34 @@ def invert(X: np.ndarray) -> np.ndarray:
     return Xi
 
 
+def quat_matrix(quat_xyzw: tuple[float, ...]) -> np.ndarray:
+    """Rotation matrix (3 x 3) of a quaternion (x, y, z, w), normalised first.
+
+    The same arithmetic as scipy's ``Rotation.from_quat(q).as_matrix()`` (bit for bit), at a
+    fraction of its call overhead: poses are queried every frame.
+    """
+    x, y, z, w = (float(v) for v in quat_xyzw)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not n > 0 or not math.isfinite(n):
+        return Rotation.from_quat(quat_xyzw).as_matrix()  # scipy's error for a bad quaternion
+    x, y, z, w = x / n, y / n, z / n, w / n
+    xx, yy, zz, ww = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    return np.array(
+        [
+            [xx - yy - zz + ww, 2 * (xy - zw), 2 * (xz + yw)],
+            [2 * (xy + zw), -xx + yy - zz + ww, 2 * (yz - xw)],
+            [2 * (xz - yw), 2 * (yz + xw), -xx - yy + zz + ww],
+        ]
+    )
+
+
 def from_pos_quat(pos: tuple[float, ...], quat_xyzw: tuple[float, ...]) -> np.ndarray:
     """Pose from a position (m) and a pybullet quaternion (x, y, z, w)."""
-    return pose(Rotation.from_quat(quat_xyzw).as_matrix(), pos)
+    X = np.eye(4)
+    X[:3, :3] = quat_matrix(quat_xyzw)
+    X[:3, 3] = pos
+    return X
 
 
 def to_pos_quat(X: np.ndarray) -> tuple[list[float], list[float]]:

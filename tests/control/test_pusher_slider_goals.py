@@ -16,16 +16,13 @@ pytestmark = pytest.mark.slow
 @pytest.mark.parametrize("controller", ["fom", "miqp"])
 def test_straight_line_converges_within_3_s(controller: str) -> None:
     _, met = run_task(Task(controller, "line", plant="pybullet"))
-    # goal: <= 2 mm. The MIQP's SCIP solves stop at a wall-clock time limit, so its runs
-    # differ from run to run (1.5 mm and 2.6 mm measured); it is held to 3 mm here and the
-    # benchmark reports the figure of each run.
-    limit = 2.0 if controller == "fom" else 3.0
-    assert met["lateral_err_at_3s_mm"] <= limit
-    assert met["max_lateral_err_after_3s_mm"] <= limit
+    # the issue's goal: lateral error <= 2 mm after 3 s
+    assert met["lateral_err_at_3s_mm"] <= 2.0
+    assert met["max_lateral_err_after_3s_mm"] <= 2.0
     assert met["events"]["fallback_stop"] == 0
 
 
-@pytest.mark.parametrize("controller", ["fom", "lms"])
+@pytest.mark.parametrize("controller", ["fom", "lms", "miqp"])
 def test_eight_track_rms_within_3_mm(controller: str) -> None:
     _, met = run_task(Task(controller, "eight", plant="pybullet"))
     assert met["rms_err_mm"] <= 3.0
@@ -34,9 +31,9 @@ def test_eight_track_rms_within_3_mm(controller: str) -> None:
         assert met["mode_agreement_samples"] > 0
 
 
-def test_eight_track_miqp_first_lap_segment() -> None:
-    """MIQP over the first 8 s of the 8-track (a full lap takes ~20 min with SCIP)."""
-    _, met = run_task(Task("miqp", "eight", plant="pybullet", duration_s=8.0))
+def test_eight_track_scip_miqp_first_lap_segment() -> None:
+    """The exact SCIP MIQP over the first 8 s of the 8-track (a full lap takes ~20 min)."""
+    _, met = run_task(Task("miqp", "eight", plant="pybullet", duration_s=8.0, miqp_backend="scip"))
     assert met["rms_err_mm"] <= 3.0
 
 

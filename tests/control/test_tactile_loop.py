@@ -76,12 +76,18 @@ def test_lost_contact_frame_holds_and_is_counted():
     sensing.init_belief(0, far)
     est = sensing.estimate(0, frame, 5e-4, update_belief=True)
     assert not est.valid and not est.in_contact
+    # the frame without contact is counted once, as a lost frame, and nothing else
+    assert dict(sensing.counts) == {"lost_frames": 1}
     assert sensing.estimate(0, None, 5e-4, update_belief=True).valid is False
-    # a corrupted image (all black) must not raise either
+    assert dict(sensing.counts) == {"lost_frames": 1, "sensor_error": 1}
+    # a corrupted image (all black) must not raise either; it is counted exactly once,
+    # as a lost frame (nothing seen) or as an estimator failure
     frame.rgb = np.zeros_like(frame.rgb)
     assert not sensing.estimate(0, frame, 5e-4, update_belief=True).valid
-    assert sensing.counts["sensor_error"] == 1 and sensing.counts["lost_frames"] >= 1
-    assert sensing.counts["lost_frames"] + sensing.counts["estimator_error"] == 2
+    black = {
+        k: v - {"lost_frames": 1, "sensor_error": 1}.get(k, 0) for k, v in sensing.counts.items()
+    }
+    assert {k: v for k, v in black.items() if v} in ({"lost_frames": 1}, {"estimator_error": 1})
     ctrl = ContactStateController(pull_setup())
     cmd = ctrl.step([est], [PlannedContact()])
     assert cmd.status == "hold" and np.all(cmd.delta_normal_n == 0.0)
@@ -123,7 +129,7 @@ def test_belief_recovers_a_corner_from_the_imprint():
     X = belief.X_SO[0]
     # the corner seen in a noisy image removes most of a 4.2 mm / 4 deg prior error
     prior_err = np.linalg.norm(prior[:2, 3] - true[:2, 3])
-    assert np.linalg.norm(X[:2, 3] - true[:2, 3]) < 0.6 * prior_err
+    assert np.linalg.norm(X[:2, 3] - true[:2, 3]) < 0.5 * prior_err
     yaw = math.atan2(X[1, 0], X[0, 0])
     assert abs(yaw - math.radians(1.0)) < 0.5 * math.radians(4.0)
 
@@ -204,7 +210,7 @@ def test_cli_json_fields_on_a_short_task(monkeypatch, tmp_path):
     summary = _cli(
         ["trial", "--primitive", "pull", "--n", "1", "--feedback", "none", "--seed", "2", "--json"]
     )
-    assert summary["n"] == 1 and 0.0 <= summary["success_rate"] <= 1.0
+    assert summary["n"] == 1 and summary["success_rate"] in (0.0, 1.0)
     for key in ("pos_err_mm", "rot_err_deg"):
         assert set(summary[key]) == {"median", "p95"}
     for key in ("pose_est_err_mm", "pose_est_err_deg", "loop_hz"):

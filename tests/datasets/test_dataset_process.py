@@ -134,3 +134,33 @@ def test_process_video_without_ground_truth(dataset, tmp_path):
         assert json.loads(f.attrs["source_kind"]) == "video"
         np.testing.assert_array_equal(f["index/frame"][()], np.arange(len(arrays["rgb"])))
         np.testing.assert_array_equal(f["estimates/slip_state"][()], np.arange(4) % 4)
+
+
+def test_process_dataset_cnn_family_matches_frame_by_frame(dataset, tmp_path):
+    """``--estimator cnn`` runs the batched episode path; it must equal per-frame estimates."""
+    from tacdex.datasets.estimators import EstimatorFamily, PerceptionEstimator
+
+    folder, episodes = dataset
+    out = tmp_path / "cnn.h5"
+    summary = process_dataset(folder, out, workers=1, estimator=EstimatorFamily("cnn"))
+    assert summary["frames"] == 24
+    single = PerceptionEstimator("cnn")
+    want_line, want_slip = [], []
+    for arrays, _ in episodes:
+        single.reset()
+        for rgb in arrays["rgb"]:
+            row = single(rgb, arrays["rgb_ref"], 0.106)
+            want_line.append(row.get("line", (np.nan,) * 3))
+            want_slip.append(row["slip_state"])
+    with h5py.File(out, "r") as f:
+        assert json.loads(f.attrs["estimator"]) == "perception-cnn"
+        est = f["estimates"]
+        np.testing.assert_allclose(est["line"][:], np.array(want_line), atol=1e-9)
+        np.testing.assert_array_equal(est["slip_state"][:], np.array(want_slip))
+
+
+def test_unknown_estimator_family_is_named():
+    from tacdex.datasets.estimators import EstimatorFamily
+
+    with pytest.raises(ConfigError, match="estimator"):
+        EstimatorFamily("sift")

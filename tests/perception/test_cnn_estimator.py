@@ -71,6 +71,33 @@ def test_estimate_interface_and_truth(cnn, box_edge_slide):
     assert abs(batch[-1].line.angle_rad - e.contact.line.angle_rad) < 1e-4
 
 
+def test_sequence_path_matches_frame_by_frame(cnn, box_edge_slide):
+    _, frames = box_edge_slide
+    part = frames[:14]
+    cnn.reset()
+    one = [cnn.estimate(f) for f in part]
+    seq = cnn.estimate_sequence(
+        [f.rgb for f in part], part[0].rgb_ref, part[0].mm_per_px, [f.t_s for f in part]
+    )
+    assert [e.slip.state for e in seq] == [e.slip.state for e in one]
+    assert [e.t_s for e in seq] == [f.t_s for f in part]
+    for a, b in zip(seq, one, strict=True):
+        assert a.contact.contact == b.contact.contact
+        if b.contact.line is not None:
+            assert abs(a.contact.line.angle_rad - b.contact.line.angle_rad) < 1e-4
+            assert abs(a.contact.line.offset_m - b.contact.line.offset_m) < 1e-6
+    with pytest.raises(ConfigError, match="slip_switch"):
+        CNNEstimator(slip_switch=0.0)
+    with pytest.raises(ConfigError, match="slip_class_weights"):
+        CNNEstimator(slip_class_weights=(1.0, 1.0, -1.0, 1.0))
+    # the slip filter (sequence path and frame path alike)
+    smooth = CNNEstimator(slip_switch=0.2)
+    smooth.reset()
+    one = [smooth.estimate(f).slip.state for f in part]
+    seq = smooth.estimate_sequence([f.rgb for f in part], part[0].rgb_ref, part[0].mm_per_px)
+    assert [e.slip.state for e in seq] == one
+
+
 @pytest.mark.parametrize("refine", [False, True])
 def test_rotating_the_image_rotates_the_line(cnn, box_edge_slide, refine):
     _, frames = box_edge_slide

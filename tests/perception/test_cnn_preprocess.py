@@ -19,8 +19,8 @@ from tacdex.perception.cnn.preprocess import (
     canvas_to_m,
     contact_input,
     decode_line,
+    halve,
     line_labels,
-    marker_field,
     slip_frame_features,
     slip_input,
 )
@@ -98,22 +98,26 @@ def test_contact_targets_from_ground_truth(box_edge_slide):
     )
 
 
-def test_slip_input_and_rotation_of_flow(box_edge_slide):
+def test_slip_input_and_rotation(box_edge_slide):
     _, frames = box_edge_slide
-    f = frames[30]
-    feats = slip_frame_features(f.rgb, f.rgb_ref, f.markers_px, f.markers_ref_px)
-    assert feats.shape == (4, SLIP_SIZE, SLIP_SIZE) and feats.dtype == np.float32
-    x = slip_input([feats] * (CLIP - 1))  # short history is padded
+    f, g = frames[30], frames[29]
+    feats = slip_frame_features(f.rgb, f.rgb_ref)
+    assert feats.shape == (2, SLIP_SIZE, SLIP_SIZE) and feats.dtype == np.float32
+    x = slip_input([feats] * (CLIP - 1))  # short history is padded: no change yet
     assert x.shape == (SLIP_CHANNELS, SLIP_SIZE, SLIP_SIZE) and x.dtype == np.float32
-    # the box slides +x (along +u): the field's mean u-displacement is positive
-    field, weight = marker_field(f.markers_px, f.markers_ref_px, f.shape)
-    assert (field[0] * weight).sum() > 0 and abs((field[1] * weight).sum()) < (
-        field[0] * weight
-    ).sum()
-    # a quarter turn of the tensor maps the +u displacement to -v (sensor (x, y) -> (y, -x))
-    r = rotate_slip_tensor(x[None], 1)[0]
-    assert (r[1] * np.rot90(x[9])).sum() < 0
-    assert abs((r[0] * np.rot90(x[9])).sum()) < abs((r[1] * np.rot90(x[9])).sum())
+    assert np.abs(x[1:-1]).max() == 0.0
+    # the sliding box moves the markers and the imprint: the newest change channel sees it,
+    # inside the contact and not far from it
+    y = slip_input([slip_frame_features(g.rgb, g.rgb_ref), feats])
+    near = np.abs(x[0]) > 0.05
+    assert np.abs(y[1][near]).mean() > 3 * np.abs(y[1][~near]).mean()
+    # the half-resolution image (the estimator's path) gives the same features
+    assert np.allclose(slip_frame_features(halve(f.rgb), halve(f.rgb_ref)), feats, atol=1e-5)
+    # a quarter turn of the images turns the features (up to resampling at the border)
+    r = slip_frame_features(np.rot90(f.rgb).copy(), np.rot90(f.rgb_ref).copy())
+    rot = rotate_slip_tensor(y[None], 1)[0]
+    assert np.array_equal(rot[0], np.rot90(y[0]))
+    assert np.corrcoef(r[0].ravel(), np.rot90(feats[0]).ravel())[0, 1] > 0.9
 
 
 def test_augment_is_seeded_and_bounded(box_edge_slide):
@@ -138,5 +142,5 @@ def test_bad_images_raise_clear_errors():
         contact_input(np.zeros((64, 80, 3), np.uint8), ref)
     with pytest.raises(InputError, match="too small"):
         contact_input(np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8, 3), np.uint8))
-    with pytest.raises(InputError, match="matching"):
-        marker_field(np.zeros((5, 2)), np.zeros((6, 2)), (64, 64))
+    with pytest.raises(InputError, match="at least one"):
+        slip_input([])

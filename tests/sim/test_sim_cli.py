@@ -135,7 +135,7 @@ def test_sim_render_refuses_unknown_object(tmp_path):
 
 
 def test_demo_writes_recording_and_sheet(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--frames", "10"]) == 0
+    assert main(["demo", "--scene", "press", "--out", str(tmp_path), "--frames", "10"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert (tmp_path / "demo.rrd").stat().st_size > 0
     assert (tmp_path / "demo_contact_sheet.png").read_bytes()[:4] == b"\x89PNG"

@@ -74,7 +74,9 @@ def _task_params(args: argparse.Namespace):
     if args.horizon is not None:
         cfg_kw["horizon"] = args.horizon
     if getattr(args, "miqp_time_limit", None) is not None:
+        # one limit for whichever MIQP solver runs
         cfg_kw["miqp_time_limit_s"] = args.miqp_time_limit
+        cfg_kw["miqp_bnb_time_limit_s"] = args.miqp_time_limit
     return slider, pusher, MPCConfig(**cfg_kw)
 
 
@@ -252,16 +254,17 @@ def register(sub) -> None:
     t.add_argument("--plot", metavar="FILE.png", default=None, help="write a PNG report")
     t.add_argument(
         "--backend",
-        choices=("scip", "gurobi"),
-        default="scip",
-        help="MIQP solver (gurobi needs gurobipy)",
+        choices=("bnb", "scip", "gurobi"),
+        default=None,
+        help="MIQP solver: bnb (default; branch and bound over OSQP relaxations, real "
+        "time), scip (exact, slow) or gurobi (needs gurobipy)",
     )
     t.add_argument(
         "--miqp-time-limit",
         type=float,
         default=None,
         metavar="S",
-        help="MIQP solver time limit per step (s)",
+        help="MIQP solver time limit per step (s; bnb default 0.02, scip 0.5)",
     )
     t.add_argument(
         "--lms-model",

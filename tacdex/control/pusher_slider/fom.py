@@ -180,6 +180,8 @@ class FOMController(HybridMPC):
         m = self.builder.m
         self._lu = [(np.empty(m), np.empty(m)) for _ in fam]
         self._Ax: np.ndarray | None = None
+        #: ``(Ax, rhs, lo_tab, hi_tab)`` of the last step (reused by the MIQP controller)
+        self.last_window: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def reset(self) -> None:
         super().reset()
@@ -199,6 +201,7 @@ class FOMController(HybridMPC):
             self._Ax = Ax
         lo, hi = b.mode_bound_tables(u_nom, x_nom[1:, 3], float(x[3]))
         rhs = b.dynamics_rhs(Ad[0], e0, c)
+        self.last_window = (Ax, rhs, lo, hi)
         best, best_obj = -1, np.inf
         for i, sched in enumerate(self.family):
             lvec, uvec = b.bounds(rhs, lo, hi, sched, out=self._lu[i])

@@ -302,8 +302,10 @@ def train_lms(
     if not (isinstance(family_size, int) and family_size >= 3):
         raise ConfigError("family_size", family_size, "an integer >= 3")
     model = model or PusherSliderModel()
+    # labels are SCIP's full-horizon optimal schedules (every step's mode free), the
+    # reference the fast branch and bound of the live controller restricts
     cfg = (cfg or MPCConfig()).with_(
-        miqp_time_limit_s=1e6, miqp_node_limit=node_limit, miqp_gap=gap
+        miqp_solver="scip", miqp_time_limit_s=1e6, miqp_node_limit=node_limit, miqp_gap=gap
     )
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()

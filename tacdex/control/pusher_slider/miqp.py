@@ -1,10 +1,10 @@
-"""MPC-MIQP: mode binaries per step with big-M constraints, solved with SCIP (or Gurobi).
+"""MPC-MIQP: mode binaries per step, solved exactly by branch and bound (or SCIP / Gurobi).
 
 Build-then-solve: :func:`build_miqp` returns a :class:`MIQPProblem` (plain sparse
 matrices, testable without a solver) over ``w = [z, delta]``: the QP variables ``z`` of
 :mod:`~tacdex.control.pusher_slider.qp` and one-hot mode binaries ``delta[k] = (stick,
-up, down)`` for each of the first ``mode_steps`` steps (all ``N`` by default; later steps
-stick). Per step and contact point the mode rows are
+up, down)`` for each of the first ``mode_steps`` steps (later steps stick). Per step and
+contact point the mode rows are
 
 - ``f_t - mu f_n <= 0`` and ``f_t - mu f_n >= -M (1 - delta_up)``,
 - ``-f_t - mu f_n <= 0`` and ``-f_t - mu f_n >= -M (1 - delta_down)``,
@@ -13,21 +13,39 @@ stick). Per step and contact point the mode rows are
 
 with the tight ``M = 2 mu f_n_max`` (``-f_t - mu f_n >= -2 mu f_n`` inside the cone).
 
-SCIP solves it through pyscipopt with the separable quadratic cost as one epigraph
-variable per weighted term (``t_i >= p_i z_i^2 / 2``), columns scaled to O(1). The model is
-built once; each step only changes the right-hand sides that moved (and coefficients when
-the linearisation changed). The best plan of the FOM family is solved first (OSQP, a few
-hundred microseconds) and handed to SCIP as an objective limit: SCIP then only searches for
-strictly better schedules, and when it finds none (or runs out of its time limit) the seeded
-plan is the answer. SCIP is an LP-based branch and bound with outer approximation of the
-quadratic cost, which is slow on this problem (tens of ms per node here); the time limit
-and gap are in :class:`~tacdex.control.pusher_slider.params.MPCConfig` and every step's
-SCIP status is reported.
+Solvers (``MPCConfig.miqp_solver``):
+
+- ``"bnb"`` (default): :class:`~tacdex.control.pusher_slider.bnb.ModeBranchAndBound`,
+  a branch and bound over the per-step modes whose node relaxations are the schedule QP
+  with each step's mode rows relaxed to the union of its allowed modes (OSQP,
+  warm-started, one factorisation per step). The FOM family's plans are the first
+  incumbents and the previous step's schedule shifted by one is tried first; nodes are
+  bounded by the Lagrange dual at OSQP's multipliers (valid for inexact solves) and the
+  search stops at ``miqp_gap`` (relative) with status ``"optimal"``, or at
+  ``miqp_bnb_node_limit`` / ``miqp_bnb_time_limit_s`` with ``"nodelimit"`` /
+  ``"timelimit"`` and the proven gap. Its feasible set is the big-M model's (the same
+  schedules), so SCIP validates it (tests).
+- ``"scip"``: pyscipopt on the big-M model (separable quadratic cost as epigraph
+  variables), seeded with the best FOM cost as objective limit; an LP-based branch and
+  bound with outer approximation of the quadratic cost, tens of ms per node here.
+- ``"gurobi"``: gurobipy when installed.
+
+``mode_steps``: the branch and bound frees the first ``BNB_MODE_STEPS = 4`` steps by
+default (SCIP / Gurobi: all ``N``, as before). The reason is the relaxation, not the
+solver: the convex hull of one step's three modes is nearly the box "force anywhere in
+the cone and any sliding speed up to ``dpy_max``" (a plan sliding at a tenth of
+``dpy_max`` is within the hull with the force anywhere in the cone), so every free step
+in the relaxation lets the pusher slide "for free", and the bound closes only once nearly
+all free steps are fixed. With all 35 steps free, proving a 1 % gap takes a median of
+~200 nodes on the straight line and more than 3000 on most 8-track states (seconds), so
+no exact method with this relaxation fits a 30 ms period; with 4 free steps it takes
+13-23 nodes (median) and ~26-35 at p95, ~10-20 ms. Free modes early matter most in a
+receding horizon (only the first input is applied, and the next step re-plans with the
+schedule shifted); the FOM family itself varies only the first step.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import time
 from dataclasses import dataclass
 
@@ -35,7 +53,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from tacdex.control.pusher_slider.base import ControlStep, HybridMPC
-from tacdex.control.pusher_slider.fom import FOMController, b_unpack
+from tacdex.control.pusher_slider.bnb import Incumbent, ModeBranchAndBound
+from tacdex.control.pusher_slider.fom import FOMController, b_unpack, osqp_settings
+from tacdex.control.pusher_slider.miqp_backends import (
+    GurobiBackend,
+    ScipBackend,
+    gurobi_available,
+)
 from tacdex.control.pusher_slider.model import PusherSliderModel
 from tacdex.control.pusher_slider.params import DOWN, STICK, UP, MPCConfig
 from tacdex.control.pusher_slider.qp import INF, QPBuilder
@@ -157,195 +181,28 @@ def build_miqp(
     return MIQPProblem(P, A, np.asarray(L), np.asarray(U), lb, ub, integer, n_z, N, Ms)
 
 
-def gurobi_available() -> bool:
-    """Whether gurobipy can be imported."""
-    return importlib.util.find_spec("gurobipy") is not None
+#: Free mode steps of the branch and bound when ``MPCConfig.miqp_mode_steps`` is None.
+BNB_MODE_STEPS = 4
 
 
-class _ScipBackend:
-    """A persistent pyscipopt model of an :class:`MIQPProblem` structure."""
-
-    def __init__(self, prob: MIQPProblem, scale: np.ndarray, cfg: MPCConfig):
-        import pyscipopt as ps
-
-        self.ps = ps
-        self.scale = scale
-        m = ps.Model()
-        m.hideOutput()
-        m.setParam("limits/gap", cfg.miqp_gap)
-        m.setParam("limits/time", cfg.miqp_time_limit_s)
-        if cfg.miqp_node_limit >= 0:
-            m.setParam("limits/nodes", cfg.miqp_node_limit)
-        m.setParam("heuristics/subnlp/freq", -1)
-        m.setParam("branching/pscost/priority", 100000)
-        m.setParam("randomization/randomseedshift", 0)
-        self.m = m
-        n = prob.A.shape[1]
-        self.vars = []
-        for j in range(n):
-            if prob.integer[j]:
-                self.vars.append(m.addVar(vtype="B", name=f"d{j}"))
-            else:
-                lb = None if prob.lb[j] <= -INF else prob.lb[j] / scale[j]
-                ub = None if prob.ub[j] >= INF else prob.ub[j] / scale[j]
-                self.vars.append(m.addVar(lb=lb, ub=ub, name=f"z{j}"))
-        A = prob.A.tocsr()
-        self.cons = []
-        self.coef = A.multiply(sp.csr_matrix(scale[None, :])).tocsr()
-        for r in range(A.shape[0]):
-            s, e = self.coef.indptr[r], self.coef.indptr[r + 1]
-            expr = ps.quicksum(
-                float(v) * self.vars[j]
-                for j, v in zip(self.coef.indices[s:e], self.coef.data[s:e], strict=True)
-            )
-            lo = None if prob.l[r] <= -INF else float(prob.l[r])
-            hi = None if prob.u[r] >= INF else float(prob.u[r])
-            self.cons.append(
-                m.addCons(
-                    ps.Expr() + expr if lo is None and hi is None else _ranged(expr, lo, hi),
-                    name=f"r{r}",
-                )
-            )
-        self.l = prob.l.copy()
-        self.u = prob.u.copy()
-        pd = prob.P.diagonal() * scale**2
-        self.pd = pd
-        ts = []
-        for j in np.flatnonzero(pd > 0):
-            t = m.addVar(lb=0.0, ub=None, name=f"t{j}")
-            m.addCons(t >= 0.5 * float(pd[j]) * self.vars[j] * self.vars[j])
-            ts.append(t)
-        m.setObjective(ps.quicksum(ts))
-        self.solved_once = False
-
-    def update(self, prob: MIQPProblem) -> int:
-        """Move changed row bounds and coefficients into the model; returns changes made."""
-        m = self.m
-        if self.solved_once:
-            m.freeTransform()
-        changes = 0
-        for r in np.flatnonzero((prob.l != self.l) | (prob.u != self.u)):
-            lo, hi = prob.l[r], prob.u[r]
-            m.chgLhs(self.cons[r], None if lo <= -INF else float(lo))
-            m.chgRhs(self.cons[r], None if hi >= INF else float(hi))
-            changes += 1
-        self.l[:] = prob.l
-        self.u[:] = prob.u
-        new = prob.A.tocsr().multiply(sp.csr_matrix(self.scale[None, :])).tocsr()
-        if new.nnz == self.coef.nnz and np.array_equal(new.indices, self.coef.indices):
-            diff = np.flatnonzero(np.abs(new.data - self.coef.data) > 1e-12)
-            if diff.size:
-                row_of = np.repeat(np.arange(new.shape[0]), np.diff(new.indptr))
-                for i in diff:
-                    m.chgCoefLinear(
-                        self.cons[row_of[i]], self.vars[new.indices[i]], float(new.data[i])
-                    )
-                changes += diff.size
-        else:  # pattern changed (a coefficient became exactly zero): rewrite the rows
-            for r in range(new.shape[0]):
-                s, e = new.indptr[r], new.indptr[r + 1]
-                for j, v in zip(new.indices[s:e], new.data[s:e], strict=True):
-                    m.chgCoefLinear(self.cons[r], self.vars[j], float(v))
-                changes += e - s
-        self.coef = new
-        return changes
-
-    def solve(self, objlimit: float | None) -> tuple[str, np.ndarray | None, float, dict]:
-        m = self.m
-        if objlimit is not None and np.isfinite(objlimit):
-            m.setObjlimit(float(objlimit))
-        else:
-            m.setObjlimit(1e20)
-        m.optimize()
-        self.solved_once = True
-        status = m.getStatus()
-        info = {"nodes": int(m.getNNodes()), "scip_time_s": float(m.getSolvingTime())}
-        if m.getNSols() > 0 and status != "infeasible":
-            sol = m.getBestSol()
-            w = np.array([m.getSolVal(sol, v) for v in self.vars]) * self.scale
-            obj = float(m.getSolObjVal(sol))
-            info["gap"] = float(m.getGap())
-            return status, w, obj, info
-        return status, None, np.inf, info
-
-
-def _ranged(expr, lo: float | None, hi: float | None):
-    if lo is not None and hi is not None:
-        if lo == hi:
-            return expr == lo
-        return (lo <= expr) <= hi
-    if lo is not None:
-        return expr >= lo
-    return expr <= hi
-
-
-class _GurobiBackend:
-    """gurobipy (matrix API) backend; rebuilt every solve (small models)."""
-
-    def __init__(self, cfg: MPCConfig):
-        import gurobipy as gp
-
-        self.gp = gp
-        self.cfg = cfg
-
-    def update(self, prob: MIQPProblem) -> int:
-        self.prob = prob
-        return 0
-
-    def solve(self, objlimit: float | None) -> tuple[str, np.ndarray | None, float, dict]:
-        gp = self.gp
-        prob = self.prob
-        env = gp.Env(empty=True)
-        env.setParam("OutputFlag", 0)
-        env.start()
-        model = gp.Model(env=env)
-        model.Params.TimeLimit = self.cfg.miqp_time_limit_s
-        model.Params.MIPGap = self.cfg.miqp_gap
-        if self.cfg.miqp_node_limit >= 0:
-            model.Params.NodeLimit = self.cfg.miqp_node_limit
-        vtype = np.where(prob.integer, gp.GRB.BINARY, gp.GRB.CONTINUOUS)
-        lb = np.where(prob.lb <= -INF, -gp.GRB.INFINITY, prob.lb)
-        ub = np.where(prob.ub >= INF, gp.GRB.INFINITY, prob.ub)
-        w = model.addMVar(prob.A.shape[1], lb=lb, ub=ub, vtype=vtype)
-        A = prob.A.tocsr()
-        eq = prob.l == prob.u
-        le = (prob.u < INF) & ~eq
-        ge = (prob.l > -INF) & ~eq
-        for mask, sense, rhs in ((eq, "=", prob.u), (le, "<", prob.u), (ge, ">", prob.l)):
-            if np.any(mask):
-                model.addMConstr(A[mask], w, sense, rhs[mask])
-        model.setObjective(0.5 * (w @ prob.P @ w))
-        if objlimit is not None and np.isfinite(objlimit):
-            model.Params.Cutoff = float(objlimit)
-        try:
-            model.optimize()
-        except gp.GurobiError as exc:  # e.g. the pip licence's size limits
-            raise SolverError(
-                "gurobi could not solve the MIQP", problem=prob, status=str(exc)
-            ) from exc
-        status = {
-            2: "optimal",
-            3: "infeasible",
-            6: "infeasible",
-            8: "nodelimit",
-            9: "timelimit",
-            13: "suboptimal",
-        }.get(model.Status, str(model.Status))
-        gap = float(model.MIPGap) if model.SolCount else 1.0
-        info = {"nodes": int(model.NodeCount), "gap": gap}
-        if model.SolCount:
-            return status, np.asarray(w.X), float(model.ObjVal), info
-        return status, None, np.inf, info
+def default_mode_steps(cfg: MPCConfig, solver: str) -> int:
+    """Steps with a free mode: ``cfg.miqp_mode_steps``, else the solver's default."""
+    if cfg.miqp_mode_steps is not None:
+        return int(cfg.miqp_mode_steps)
+    return min(BNB_MODE_STEPS, cfg.horizon) if solver == "bnb" else cfg.horizon
 
 
 class MIQPController(HybridMPC):
-    """Hybrid MPC with mode binaries per step (big-M), solved with SCIP or Gurobi.
+    """Hybrid MPC with mode binaries per step: branch and bound (OSQP), SCIP or Gurobi.
 
     Args:
-        backend: ``"scip"`` (default) or ``"gurobi"`` (needs gurobipy installed).
-        mode_steps: binaries for the first ``mode_steps`` steps (default all ``N``).
-        seed_with_fom: solve the FOM family first and pass its best cost to the MIQP
-            solver as an objective limit (the MIQP result is then never worse than FOM).
+        backend: ``"bnb"``, ``"scip"`` or ``"gurobi"`` (needs gurobipy); ``None`` (default)
+            takes ``cfg.miqp_solver``.
+        mode_steps: free modes for the first ``mode_steps`` steps, later steps stick
+            (default :func:`default_mode_steps`).
+        seed_with_fom: solve the FOM family first; its plans are the branch and bound's
+            first incumbents, and SCIP / Gurobi get its best cost as an objective limit
+            (the MIQP result is then never worse than FOM).
     """
 
     name = "miqp"
@@ -356,17 +213,21 @@ class MIQPController(HybridMPC):
         cfg: MPCConfig,
         reference: Reference,
         *,
-        backend: str = "scip",
+        backend: str | None = None,
         mode_steps: int | None = None,
         seed_with_fom: bool = True,
     ):
         super().__init__(model, cfg, reference)
-        if backend not in ("scip", "gurobi"):
-            raise ConfigError("backend", backend, "'scip' or 'gurobi'")
+        backend = cfg.miqp_solver if backend is None else backend
+        if backend not in ("bnb", "scip", "gurobi"):
+            raise ConfigError("backend", backend, "'bnb', 'scip' or 'gurobi'")
         if backend == "gurobi" and not gurobi_available():
             raise ConfigError("backend", backend, "gurobipy installed (pip install gurobipy)")
         self.backend_name = backend
-        self.mode_steps = self.N if mode_steps is None else int(mode_steps)
+        self.mode_steps = default_mode_steps(cfg, backend) if mode_steps is None else mode_steps
+        if isinstance(self.mode_steps, bool) or not isinstance(self.mode_steps, int | np.integer):
+            raise ConfigError("mode_steps", mode_steps, f"an integer in [1, {self.N}]")
+        self.mode_steps = int(self.mode_steps)
         if not 1 <= self.mode_steps <= self.N:
             raise ConfigError("mode_steps", mode_steps, f"an integer in [1, {self.N}]")
         self.seed = FOMController(model, cfg, reference) if seed_with_fom else None
@@ -379,11 +240,22 @@ class MIQPController(HybridMPC):
         )
         self._n_z = b.n
         self.last_problem: MIQPProblem | None = None
+        self._bnb: ModeBranchAndBound | None = None
+        self._groups = np.where(np.arange(self.N) < self.mode_steps, np.arange(self.N), -1)
+        self._last: tuple[int, np.ndarray] | None = None  # previous step's schedule
+        if backend == "bnb":
+            settings = osqp_settings(cfg)
+            settings["rho"] = cfg.miqp_bnb_rho
+            settings["check_termination"] = 10  # nodes run in chunks of 30 iterations
+            self._bnb = ModeBranchAndBound(b, settings)
 
     def reset(self) -> None:
         super().reset()
         if self.seed is not None:
             self.seed.reset()
+        if self._bnb is not None:
+            self._bnb.reset()
+        self._last = None
 
     def build(self, k: int, x: np.ndarray) -> MIQPProblem:
         """The MIQP of step ``k`` at measured state ``x`` (no solve)."""
@@ -393,6 +265,85 @@ class MIQPController(HybridMPC):
         return build_miqp(self.builder, x_nom, u_nom, e0, lin, self.mode_steps, self.cfg.big_m)
 
     def step(self, k: int, x: np.ndarray) -> ControlStep:
+        if self.backend_name == "bnb":
+            return self._step_bnb(k, x)
+        return self._step_external(k, x)
+
+    def _step_bnb(self, k: int, x: np.ndarray) -> ControlStep:
+        t0 = time.perf_counter()
+        c0 = time.thread_time()
+        b, cfg = self.builder, self.cfg
+        x_nom, u_nom, om, c = self.window(k)
+        incumbents: list[Incumbent] = []
+        window = None
+        if self.seed is not None:
+            self.seed.last_window = None
+            try:
+                self.seed.step(k, x)
+            except SolverError:
+                pass
+            window = self.seed.last_window
+            for i, qp in enumerate(self.seed.qps):
+                sched = self.seed.family[i]
+                if np.isfinite(qp.obj) and np.all(sched[self.mode_steps :] == STICK):
+                    incumbents.append(Incumbent(sched.copy(), qp.x, qp.y, qp.obj, "fom_seed"))
+        if window is None:
+            e0 = self.error(k, x)
+            Ad, Bd, cc = self.linearize(k, e0, x_nom, u_nom, om, c)
+            window = (
+                b.a_data(Ad, Bd),
+                b.dynamics_rhs(Ad[0], e0, cc),
+                *b.mode_bound_tables(u_nom, x_nom[1:, 3], float(x[3])),
+            )
+        Ax, rhs, lo, hi = window
+        candidates = []
+        if self._last is not None and self._last[0] == k - 1:
+            cand = np.append(self._last[1][1:], STICK)
+            cand[self.mode_steps :] = STICK
+            if not any(np.array_equal(cand, inc.schedule) for inc in incumbents):
+                candidates.append(cand)
+        res = self._bnb.solve(
+            Ax,
+            rhs,
+            lo,
+            hi,
+            incumbents,
+            groups=self._groups,
+            candidates=candidates,
+            gap=cfg.miqp_gap,
+            node_limit=cfg.miqp_bnb_node_limit,
+            time_limit_s=cfg.miqp_bnb_time_limit_s,
+        )
+        inc = res.incumbent
+        if inc is None:
+            err = InfeasibleError if res.status == "infeasible" else SolverError
+            raise err(f"MIQP (branch and bound): no schedule at step {k}", status=res.status)
+        du, e = b_unpack(b, inc.x)
+        self.remember_plan(k, du, e)
+        if self.seed is not None:  # the seed linearises about the applied plan too
+            self.seed.remember_plan(k, du, e)
+        self._last = (k, inc.schedule.copy())
+        plan_u = u_nom + du
+        info = {
+            "miqp_status": res.status,
+            "source": "fom_seed" if inc.source == "fom_seed" else "bnb",
+            "gap": res.gap,
+            "bound": res.bound,
+            "nodes": res.nodes,
+            "iterations": res.iterations,
+        }
+        return ControlStep(
+            u=plan_u[0].copy(),
+            schedule=inc.schedule.copy(),
+            plan_u=plan_u,
+            plan_e=e,
+            cost=inc.obj,
+            solve_time_s=time.perf_counter() - t0,
+            solve_cpu_s=time.thread_time() - c0,
+            info=info,
+        )
+
+    def _step_external(self, k: int, x: np.ndarray) -> ControlStep:
         t0 = time.perf_counter()
         c0 = time.thread_time()
         x_nom, u_nom, om, c = self.window(k)
@@ -410,9 +361,9 @@ class MIQPController(HybridMPC):
         self.last_problem = prob
         if self._backend is None:
             self._backend = (
-                _ScipBackend(prob, self.scale, self.cfg)
+                ScipBackend(prob, self.scale, self.cfg)
                 if self.backend_name == "scip"
-                else _GurobiBackend(self.cfg)
+                else GurobiBackend(self.cfg)
             )
         if self.backend_name == "gurobi" or self._backend.solved_once:
             self._backend.update(prob)

@@ -187,10 +187,25 @@ class MPCConfig:
         eps_abs, eps_rel, max_iter: OSQP tolerances and iteration cap.
         miqp_time_limit_s: SCIP/Gurobi time limit per solve (the incumbent is used on
             a time-out), s.
-        miqp_gap: relative optimality gap at which SCIP/Gurobi stop.
-        miqp_node_limit: branch-and-bound node limit (-1: none); unlike the time limit it
-            keeps results reproducible.
+        miqp_gap: relative optimality gap at which SCIP/Gurobi and the branch and bound
+            stop.
+        miqp_node_limit: SCIP/Gurobi branch-and-bound node limit (-1: none); unlike the
+            time limit it keeps results reproducible.
         osqp_rho: OSQP's step size rho (fixed: no adaptation, which would refactorise).
+        miqp_solver: the MIQP controller's solver: ``"bnb"`` (the branch and bound over
+            mode schedules with OSQP relaxations, :mod:`~tacdex.control.pusher_slider.bnb`),
+            ``"scip"`` (pyscipopt on the big-M model) or ``"gurobi"`` (needs gurobipy).
+        miqp_mode_steps: steps with a free mode (later steps stick); ``None`` picks the
+            solver's default: ``BNB_MODE_STEPS`` (4) for ``"bnb"``, all ``horizon`` steps
+            for SCIP / Gurobi (see the package README for why the branch and bound
+            frees fewer steps).
+        miqp_bnb_node_limit: most node relaxations per branch-and-bound solve (-1: none);
+            on the limit the incumbent is used and the step reports ``"nodelimit"``.
+        miqp_bnb_time_limit_s: wall-clock backstop per branch-and-bound solve, s (the
+            step reports ``"timelimit"``; the node limit keeps runs reproducible, this
+            only guards the controller period).
+        miqp_bnb_rho: OSQP's rho for the node relaxations (fixed, so one factorisation
+            serves every node of a step).
         linearization: ``"plan"`` linearises the error dynamics about the previous plan
             shifted by one step (the nominal where there is none); ``"nominal"`` always
             about the nominal trajectory (the thesis's choice).
@@ -214,6 +229,11 @@ class MPCConfig:
     miqp_node_limit: int = -1
     linearization: str = "nominal"
     osqp_rho: float = 10.0
+    miqp_solver: str = "bnb"
+    miqp_mode_steps: int | None = None
+    miqp_bnb_node_limit: int = 60
+    miqp_bnb_time_limit_s: float = 0.02
+    miqp_bnb_rho: float = 2.0
 
     def __post_init__(self) -> None:
         dt = _positive("dt", self.dt)
@@ -247,6 +267,18 @@ class MPCConfig:
         _positive("osqp_rho", self.osqp_rho)
         if self.linearization not in ("plan", "nominal"):
             raise ConfigError("linearization", self.linearization, "'plan' or 'nominal'")
+        if self.miqp_solver not in ("bnb", "scip", "gurobi"):
+            raise ConfigError("miqp_solver", self.miqp_solver, "'bnb', 'scip' or 'gurobi'")
+        ms = self.miqp_mode_steps
+        if ms is not None and (
+            isinstance(ms, bool) or not isinstance(ms, int) or not 1 <= ms <= self.horizon
+        ):
+            raise ConfigError("miqp_mode_steps", ms, f"None or an integer in [1, {self.horizon}]")
+        nl = self.miqp_bnb_node_limit
+        if isinstance(nl, bool) or not isinstance(nl, int) or not (nl == -1 or nl >= 1):
+            raise ConfigError("miqp_bnb_node_limit", nl, "-1 or an integer >= 1")
+        _positive("miqp_bnb_time_limit_s", self.miqp_bnb_time_limit_s)
+        _positive("miqp_bnb_rho", self.miqp_bnb_rho)
 
     def with_(self, **changes: object) -> MPCConfig:
         """Return a validated copy with some fields changed."""

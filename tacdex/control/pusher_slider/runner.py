@@ -42,7 +42,7 @@ class Task:
     cfg: MPCConfig = field(default_factory=MPCConfig)
     plant_slider: SliderParams | None = None
     plant_pusher: PusherParams | None = None
-    miqp_backend: str = "scip"
+    miqp_backend: str | None = None
     lms_model: str | None = None
     agreement_every: int | None = None
     radius_m: float | None = None
@@ -127,7 +127,9 @@ def run_task(task: Task, progress=None) -> tuple[RunResult, dict]:
         from tacdex.control.pusher_slider.lms import nearest_member
         from tacdex.control.pusher_slider.miqp import MIQPController
 
-        shadow = MIQPController(model, task.cfg, ref, backend=task.miqp_backend)
+        # the agreement is measured against the solver that labelled the LMS training set
+        # (SCIP, every step's mode free) unless a backend is asked for
+        shadow = MIQPController(model, task.cfg, ref, backend=task.miqp_backend or "scip")
         every = task.agreement_every or max(1, math.ceil(ref.n_run / 40))
         fam = ctrl.lms.family
 
@@ -168,8 +170,13 @@ def run_task(task: Task, progress=None) -> tuple[RunResult, dict]:
         met["mode_agreement_with_miqp"] = float(np.mean(agreement)) if agreement else math.nan
         met["mode_agreement_samples"] = len(agreement)
     if task.controller == "miqp":
-        met["miqp_backend"] = task.miqp_backend
-        met["miqp_time_limit_s"] = task.cfg.miqp_time_limit_s
+        met["miqp_backend"] = ctrl.backend_name
+        met["miqp_mode_steps"] = ctrl.mode_steps
+        met["miqp_time_limit_s"] = (
+            task.cfg.miqp_bnb_time_limit_s
+            if ctrl.backend_name == "bnb"
+            else task.cfg.miqp_time_limit_s
+        )
     met["dt_s"] = task.cfg.dt
     met["horizon"] = task.cfg.horizon
     met["speed_m_s"] = task.speed if task.reference_csv is None else None

@@ -137,7 +137,9 @@ def run_study(
     dur = duration_s if duration_s is not None else (3.0 if quick else 6.0)
     cfg = MPCConfig()
     if miqp_time_limit_s is not None:
-        cfg = cfg.with_(miqp_time_limit_s=miqp_time_limit_s)
+        cfg = cfg.with_(
+            miqp_time_limit_s=miqp_time_limit_s, miqp_bnb_time_limit_s=miqp_time_limit_s
+        )
     elif quick:
         cfg = cfg.with_(miqp_time_limit_s=0.2)
     table: dict = {}

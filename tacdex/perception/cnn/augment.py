@@ -124,12 +124,17 @@ class Augment:
         return bank[k, dv : dv + H, du : du + W]
 
     def apply(
-        self, img: np.ndarray, markers_px: np.ndarray | None = None, radius_px: float = 0.0
+        self,
+        img: np.ndarray,
+        markers_px: np.ndarray | None = None,
+        radius_px: float = 0.0,
+        fill_kernel_max: int = 31,
     ) -> np.ndarray:
         """Return an augmented copy of one uint8 (H, W, 3) image (reference or frame).
 
         With ``markers_px`` (the frame's marker centres after :meth:`apply_markers`) and a
-        drawn ``hide_fraction``, that fraction of the markers is painted out last.
+        drawn ``hide_fraction``, that fraction of the markers is painted out last
+        (:func:`hide_markers`, its median filter at most ``fill_kernel_max`` px wide).
         """
         out = img
         if self.marker_op:
@@ -152,7 +157,9 @@ class Augment:
             if ok:
                 out = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
         if markers_px is not None and self.hide_fraction > 0:
-            out = hide_markers(out, markers_px, self.hide_fraction, radius_px, self.rng)
+            out = hide_markers(
+                out, markers_px, self.hide_fraction, radius_px, self.rng, fill_kernel_max
+            )
         return out
 
     def apply_markers(self, markers_px: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -217,11 +224,13 @@ def hide_markers(
     fraction: float,
     radius_px: float,
     rng: np.random.Generator,
+    kernel_max: int = 31,
 ) -> np.ndarray:
     """Copy of ``img`` with a random ``fraction`` of the markers painted out (missing markers).
 
     Each chosen marker's disc (``radius_px``) is filled with a median-filtered version of
-    the image, which removes the dark dot but keeps the shading around it.
+    the image (kernel ``2 ceil(2 radius) + 1`` px, at most ``kernel_max``; a kernel of 5 or
+    less takes OpenCV's fast path), which removes the dark dot but keeps the shading.
     """
     check_range("fraction", fraction, 0.0, 1.0)
     pts = np.asarray(markers_px, np.float64).reshape(-1, 2)
@@ -229,7 +238,7 @@ def hide_markers(
     if len(chosen) == 0:
         return img
     k = int(2 * math.ceil(2 * radius_px) + 1)
-    smooth = cv2.medianBlur(img, min(k, 31))
+    smooth = cv2.medianBlur(img, max(3, min(k, kernel_max, 31) | 1))
     mask = np.zeros(img.shape[:2], np.uint8)
     r = max(1, math.ceil(radius_px + 1))
     for u, v in chosen:

@@ -2,8 +2,9 @@
 
 Example (the shipped weights, see ``benchmarks/train_shipped_cnn.sh``)::
 
-    tacdex dataset generate --out data/cnn --episodes 320 --frames 24 --seed 7001
-    tacdex train contact --data data/cnn --epochs 14 --out contact.pt --seed 0
+    tacdex dataset generate --out data/cnn --episodes 384 --frames 32 --seed 7001
+    tacdex train contact --data data/cnn --epochs 16 --frames-per-episode 12 --out contact.pt
+    tacdex train slip --data data/cnn --epochs 8 --frames-per-episode 32 --out slip.pt
 
 Runs unchanged under ``torchrun --nproc_per_node 2 -m tacdex.cli train ...`` (DDP, gloo).
 """

@@ -7,8 +7,9 @@ process), :class:`ListEpisodes` holds them in memory (tests, small runs).
 :class:`EpisodeSamples` is a map-style torch Dataset over episode numbers; item ``i`` of
 epoch ``e`` is a batch of tensors from episode ``i`` with augmentation drawn from
 ``SeedSequence([seed, e, i])``, so results do not depend on the number of workers or ranks.
-Contact samples are ``frames_per_episode`` random frames; slip samples are every frame's
-clip. Labels come from the simulator's ground truth.
+Contact samples are ``frames_per_episode`` random frames; slip samples are the clips
+(:data:`~tacdex.perception.cnn.preprocess.CLIP` frames ending at) ``frames_per_episode``
+random frames. Labels come from the simulator's ground truth.
 """
 
 from __future__ import annotations
@@ -24,14 +25,13 @@ import torch
 from tacdex.errors import DatasetError
 from tacdex.perception.cnn.augment import AugmentConfig, draw_augment
 from tacdex.perception.cnn.preprocess import (
+    CLIP,
     CONTACT_SIZE,
+    Preprocessor,
     canvas_to_m,
-    contact_input,
-    grid_pitch,
     line_labels,
     px_to_canvas,
     rot90_labels,
-    slip_frame_features,
     slip_input,
 )
 
@@ -210,7 +210,8 @@ class EpisodeSamples(torch.utils.data.Dataset):
         augment: randomisation strengths, or None for clean (validation) samples.
         frames_per_episode: frames (contact) or clips (slip) drawn per episode and epoch;
             validation samples (``augment=None``) use every frame.
-        rot_prob: probability of a random quarter turn of a sample (tensor and labels).
+        rot_prob: probability of a random quarter turn of a sample (tensor and labels);
+            slip samples are also mirrored with probability 1/2.
     """
 
     def __init__(
@@ -244,19 +245,22 @@ class EpisodeSamples(torch.utils.data.Dataset):
         ref = ep["rgb_ref"] if aug is None else aug.apply(ep["rgb_ref"])
         n = len(ep["rgb"])
         shape = ep["rgb"].shape[1:3]
-        radius = 0.2 * grid_pitch(ep["markers_ref_px"]) if aug is not None else 0.0
+        radius = 0.2 * _pitch(ep["markers_ref_px"]) if aug is not None else 0.0
+        pre = Preprocessor(CONTACT_SIZE)
+        pre.set_reference(ref)
 
         def frame(t: int) -> np.ndarray:
             if aug is None:
                 return ep["rgb"][t]
-            return aug.apply(ep["rgb"][t], aug.apply_markers(ep["markers_px"][t], shape), radius)
+            markers = aug.apply_markers(ep["markers_px"][t], shape)
+            return aug.apply(ep["rgb"][t], markers, radius, fill_kernel_max=5)
 
+        m = min(self.frames_per_episode, n)
+        ts = np.sort(rng.choice(n, size=m, replace=False)) if aug is not None else np.arange(n)
         if self.kind == "contact":
-            m = min(self.frames_per_episode, n)
-            ts = np.sort(rng.choice(n, size=m, replace=False)) if aug is not None else np.arange(n)
             xs, ys = [], []
             for t in ts:
-                x = contact_input(frame(int(t)), ref)
+                x = pre.inputs(frame(int(t)))[0]
                 tgt = {k: ep[k][t].copy() for k in ("present", "type", "reg", "have")}
                 if aug is not None:
                     tgt["reg"] = _zoom_targets(tgt["reg"], aug.zoom)
@@ -276,39 +280,33 @@ class EpisodeSamples(torch.utils.data.Dataset):
                     (len(ys),), ep["mm_per_canvas"] / (aug.zoom if aug else 1.0)
                 ),
             }
-        mref = np.asarray(ep["markers_ref_px"], np.float64)
-        drop_p = float(rng.uniform(0.0, 0.25)) if aug is not None else 0.0
-        jitter = float(rng.uniform(0.0, 0.3)) if aug is not None else 0.0
-        r = mref if aug is None else aug.apply_markers(mref, shape)
-        pitch = grid_pitch(r)
-        m = min(self.frames_per_episode, n)
-        ts = np.sort(rng.choice(n, size=m, replace=False)) if aug is not None else np.arange(n)
-        need = sorted({int(j) for t in ts for j in range(max(0, t - 2), t + 1)})
-        feats: dict[int, np.ndarray] = {}
-        for t in need:
-            img = frame(t)
-            mk = np.asarray(ep["markers_px"][t], np.float64)
-            if aug is not None:
-                mk = mk + rng.normal(0.0, jitter, mk.shape)
-                mk[rng.random(len(mk)) < drop_p] = np.nan
-                mk = aug.apply_markers(mk, shape)
-            feats[t] = slip_frame_features(img, ref, mk, r, pitch_px=pitch)
-        xs = [slip_input([feats[j] for j in range(max(0, t - 2), t + 1)]) for t in ts]
+        need = sorted({int(j) for t in ts for j in range(max(0, t - CLIP + 1), t + 1)})
+        feats = {t: pre.inputs(frame(t))[1] for t in need}
+        xs = [slip_input([feats[j] for j in range(max(0, t - CLIP + 1), t + 1)]) for t in ts]
         x = np.stack(xs)
-        if aug is not None and rng.random() < self.rot_prob:
-            x = rotate_slip_tensor(x, int(rng.integers(1, 4)))
+        if aug is not None:
+            if rng.random() < self.rot_prob:
+                x = rotate_slip_tensor(x, int(rng.integers(1, 4)))
+            if rng.random() < 0.5:  # a mirrored gel: slip looks the same in grey
+                x = x[:, :, :, ::-1]
         y = ep["slip_state"][ts]
         return {"x": torch.from_numpy(np.ascontiguousarray(x)), "y": torch.from_numpy(y)}
 
 
+def _pitch(ref_px: np.ndarray) -> float:
+    """Marker grid pitch (px): median nearest-neighbour distance of the reference markers."""
+    from scipy.spatial import cKDTree
+
+    ref = np.asarray(ref_px, np.float64)
+    if len(ref) < 2:
+        return 1.0
+    d, _ = cKDTree(ref).query(ref, k=2)
+    return max(float(np.median(d[:, 1])), 1e-3)
+
+
 def rotate_slip_tensor(x: np.ndarray, k: int) -> np.ndarray:
-    """Quarter-turn a slip input batch (N, 10, S, S): planes and the (du, dv) vectors."""
-    out = np.rot90(x, k, axes=(2, 3)).copy()
-    for _ in range(k % 4):
-        for c in (0, 2, 4):  # (du, dv) -> (dv, -du)
-            du, dv = out[:, c].copy(), out[:, c + 1].copy()
-            out[:, c], out[:, c + 1] = dv, -du
-    return out
+    """Quarter-turn a slip input batch (N, C, S, S): every channel is a scalar image."""
+    return np.rot90(x, k, axes=(2, 3)).copy()
 
 
 def collate(items: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:

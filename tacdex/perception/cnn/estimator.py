@@ -5,10 +5,17 @@ OpenCV estimator: images in (RGB, no-contact reference, ``mm_per_px``, optionall
 markers), :class:`~tacdex.perception.estimator.Estimate` out. The contact model gives
 presence, type, line (with 1-sigma uncertainties), centroid and area from one frame; the
 contact region (:attr:`ContactEstimate.mask`) is drawn from that geometry (a rectangle
-along the line, or a disc of the predicted area), not segmented. The slip model reads
-the last three frames' grey differences and marker displacement field; markers are
-tracked with :class:`tacdex.perception.markers.MarkerTracker` unless given. Call
+along the line, or a disc of the predicted area), not segmented; a line is sharpened on
+the image by :mod:`tacdex.perception.cnn.refine`. The slip model reads the grey
+differences of the last ``CLIP`` frames; no marker detection runs (markers passed in as
+``markers_px`` are matched to the reference grid and returned, but not needed). Call
 :meth:`CNNEstimator.reset` between sequences.
+
+Speed: both images are reduced once per frame (:func:`~tacdex.perception.cnn.preprocess.halve`
+feeds the refinement and the model canvas), the reference once per sensor, and the models
+run as frozen TorchScript traces (convolution and batch norm folded). Batches of frames
+(:meth:`CNNEstimator.estimate_contacts`, :meth:`CNNEstimator.estimate_sequence`, the
+``dataset process`` path) run the models over the whole batch at once.
 
 :func:`load_estimator` picks a family by name (``opencv`` or ``cnn``), as the
 ``--estimator`` flag of ``tacdex estimate`` / ``eval`` / ``dataset process`` does.
@@ -16,8 +23,10 @@ tracked with :class:`tacdex.perception.markers.MarkerTracker` unless given. Call
 
 from __future__ import annotations
 
+import copy
 import math
 import time
+import warnings
 from collections import deque
 from pathlib import Path
 
@@ -30,25 +39,20 @@ from tacdex.perception.cnn.checkpoint import load_checkpoint
 from tacdex.perception.cnn.losses import split_contact
 from tacdex.perception.cnn.models import CONTACT_TYPES
 from tacdex.perception.cnn.preprocess import (
+    CLIP,
     CONTACT_SIZE,
+    Preprocessor,
     canvas_to_m,
-    contact_input,
     decode_line,
-    grid_pitch,
+    halve,
     px_to_canvas,
-    slip_frame_features,
     slip_input,
 )
 from tacdex.perception.cnn.refine import LineRefiner
 from tacdex.perception.contact import ContactEstimate, EllipseEstimate, LineEstimate
 from tacdex.perception.estimator import Estimate, Estimator
 from tacdex.perception.io import validate_inputs, validate_mm_per_px, validate_pair
-from tacdex.perception.markers import (
-    MarkerTrack,
-    MarkerTracker,
-    detect_markers,
-    detect_markers_with_mask,
-)
+from tacdex.perception.markers import MarkerTrack, MarkerTracker, detect_markers
 from tacdex.perception.slip import SlipEstimate
 from tacdex.sim.frame import SlipState
 
@@ -57,6 +61,15 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SHIPPED = {"contact": WEIGHTS_DIR / "contact.pt", "slip": WEIGHTS_DIR / "slip.pt"}
 ESTIMATOR_NAMES: tuple[str, ...] = ("opencv", "cnn")
 _MASK_SCALE = 2
+_LAYOUT = torch.channels_last
+#: default per-frame switch probability of the slip-state filter (1: no filtering; see
+#: CNNEstimator)
+SLIP_SWITCH = 1.0
+#: weights of the slip model's class probabilities (none, stick, partial, gross): a prior
+#: shift from the training set's label mix (fast slides: short partial phases) to slower
+#: slides with long partial phases, chosen on held-out development seed 555 of the eval
+#: scenarios (not on the seeds the tests and reports use)
+SLIP_CLASS_WEIGHTS = (1.0, 1.0, 2.0, 0.5)
 
 
 def load_estimator(name: str) -> Estimator:
@@ -90,15 +103,47 @@ def _region_mask(
     return m.astype(bool)
 
 
+def _frozen(model: torch.nn.Module) -> torch.nn.Module:
+    """A frozen TorchScript trace of ``model.head_forward`` (no input checks, BN folded).
+
+    The copy runs in the channels-last layout (faster convolutions on the CPU); its inputs
+    are converted with ``contiguous(memory_format=torch.channels_last)``.
+    """
+
+    class _Plain(torch.nn.Module):
+        def __init__(self, inner: torch.nn.Module) -> None:
+            super().__init__()
+            self.inner = inner
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return self.inner.head_forward(x)
+
+    x = torch.zeros(1, model.channels, model.size, model.size).contiguous(memory_format=_LAYOUT)
+    with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # TorchScript still works
+        plain = _Plain(copy.deepcopy(model)).eval().to(memory_format=_LAYOUT)
+        traced = torch.jit.freeze(torch.jit.trace(plain, x))
+        for _ in range(3):  # the profiling runs of the TorchScript executor
+            traced(x)
+    return traced
+
+
 class CNNEstimator(Estimator):
     """Contact geometry and slip state from the learned models.
 
     Args:
         contact_path: contact-model checkpoint (default: the shipped weights).
         slip_path: slip-model checkpoint (default: the shipped weights).
-        min_markers: fewer reference markers than this means a gel without markers.
+        min_markers: fewer reference markers than this means a gel without markers
+            (only used for ``markers_px`` given to :meth:`estimate_images`).
         refine: sharpen the CNN line on the image (:mod:`tacdex.perception.cnn.refine`);
             False gives the network's own line.
+        slip_switch: per-frame probability of a change of slip state in the temporal
+            filter over the slip model's outputs (a forward pass of a hidden Markov model
+            whose transitions keep the state with probability ``1 - slip_switch``); 1
+            leaves the per-frame outputs as they are (the default).
+        slip_class_weights: weights of the slip model's class probabilities (none,
+            stick, partial, gross), see :data:`SLIP_CLASS_WEIGHTS`.
     """
 
     name = "cnn"
@@ -109,60 +154,104 @@ class CNNEstimator(Estimator):
         slip_path: str | Path | None = None,
         min_markers: int = 9,
         refine: bool = True,
+        slip_switch: float = SLIP_SWITCH,
+        slip_class_weights: tuple[float, float, float, float] = SLIP_CLASS_WEIGHTS,
     ) -> None:
+        w = np.asarray(slip_class_weights, np.float64)
+        if w.shape != (4,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+            raise ConfigError("slip_class_weights", slip_class_weights, "4 positive numbers")
+        self._class_weights = w
+        if not (isinstance(slip_switch, float | int) and 0.0 < slip_switch <= 1.0):
+            raise ConfigError("slip_switch", slip_switch, "a probability in (0, 1]")
+        self.slip_switch = float(slip_switch)
+        self._belief: np.ndarray | None = None
         self.contact_model, self.contact_meta = load_checkpoint(
             contact_path or SHIPPED["contact"], "contact"
         )
         self.slip_model, self.slip_meta = load_checkpoint(slip_path or SHIPPED["slip"], "slip")
+        self._contact_fast = _frozen(self.contact_model)
+        self._slip_fast = _frozen(self.slip_model)
         self.min_markers = min_markers
         self.refiner = LineRefiner() if refine else None
-        self._marker_mask: np.ndarray | None = None
+        self.pre = Preprocessor(CONTACT_SIZE)
         self._tracker: MarkerTracker | None = None
-        self._pitch: float | None = None
         self._ref_key: tuple | None = None
-        self._hist: deque[np.ndarray] = deque(maxlen=3)
+        self._ref_half: np.ndarray | None = None
+        self._half_key: tuple | None = None
+        self._hist: deque[np.ndarray] = deque(maxlen=CLIP)
 
     def reset(self) -> None:
-        """Forget marker motion and the slip clip."""
+        """Forget the slip clip, the slip filter's belief (and marker motion)."""
         if self._tracker is not None:
             self._tracker.reset()
         self._hist.clear()
+        self._belief = None
 
-    def _tracker_for(self, rgb_ref: np.ndarray) -> MarkerTracker | None:
+    def _filter(self, p: np.ndarray, belief: np.ndarray | None) -> np.ndarray:
+        """One forward step of the slip-state filter: belief from model output ``p``."""
+        if belief is None or self.slip_switch >= 1.0:
+            return p
+        e = self.slip_switch
+        prior = (1.0 - e) * belief + e / len(belief)
+        b = p * prior
+        return b / max(float(b.sum()), 1e-12)
+
+    def _reference(self, rgb_ref: np.ndarray) -> np.ndarray:
+        """Prepare a (validated) reference once; returns it at half resolution."""
+        key = (rgb_ref.ctypes.data, rgb_ref.shape, rgb_ref[::17, ::13].tobytes())
+        if key != self._half_key or self._ref_half is None:
+            self._ref_half = halve(rgb_ref) if min(rgb_ref.shape[:2]) >= 64 else rgb_ref
+            self._half_key = key
+            self._hist.clear()
+        self.pre.set_reference(rgb_ref)
+        return self._ref_half
+
+    def _half(self, rgb: np.ndarray) -> np.ndarray:
+        return halve(rgb) if min(rgb.shape[:2]) >= 64 else rgb
+
+    def _track(self, rgb_ref: np.ndarray, markers_px: np.ndarray | None) -> MarkerTrack | None:
+        """Markers given by the caller, matched to the reference grid (no detection)."""
+        if markers_px is None:
+            return None
+        pts = np.asarray(markers_px, np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2 or not np.all(np.isfinite(pts)):
+            raise InputError(f"markers_px must be a finite (M, 2) array, got {pts.shape}")
         key = (rgb_ref.ctypes.data, rgb_ref.shape, rgb_ref[::17, ::13].tobytes())
         if key != self._ref_key:
             ref = detect_markers(rgb_ref)
             self._tracker = MarkerTracker(ref) if len(ref) >= self.min_markers else None
-            self._pitch = grid_pitch(ref) if self._tracker is not None else None
             self._ref_key = key
-            self._hist.clear()
-        return self._tracker
-
-    def _track(
-        self, rgb: np.ndarray, rgb_ref: np.ndarray, markers_px: np.ndarray | None
-    ) -> MarkerTrack | None:
-        tracker = self._tracker_for(rgb_ref)
+        tracker = self._tracker
         if tracker is None:
             return None
-        if markers_px is not None:
-            pts = np.asarray(markers_px, np.float64)
-            if pts.ndim != 2 or pts.shape[1] != 2 or not np.all(np.isfinite(pts)):
-                raise InputError(f"markers_px must be a finite (M, 2) array, got {pts.shape}")
-            if len(pts) == len(tracker.ref_px):
-                return MarkerTrack(
-                    tracker.ref_px.astype(np.float32),
-                    pts.astype(np.float32),
-                    np.ones(len(pts), bool),
-                )
-            return tracker.track(pts)
-        det = detect_markers_with_mask(rgb)
-        self._marker_mask = det.mask
-        return tracker.track(det.centroids_px)
+        if len(pts) == len(tracker.ref_px):
+            return MarkerTrack(
+                tracker.ref_px.astype(np.float32), pts.astype(np.float32), np.ones(len(pts), bool)
+            )
+        return tracker.track(pts)
 
     def contact_outputs(self, inputs: np.ndarray) -> torch.Tensor:
-        """Raw contact-model outputs for a (B, 4, 96, 96) batch of preprocessed inputs."""
+        """Raw contact-model outputs for a (B, 4, S, S) batch of preprocessed inputs."""
+        x = torch.from_numpy(np.ascontiguousarray(inputs, np.float32))
+        if x.ndim != 4 or tuple(x.shape[1:]) != (
+            self.contact_model.channels,
+            self.contact_model.size,
+            self.contact_model.size,
+        ):
+            self.contact_model(x)  # raises the model's InputError
         with torch.inference_mode():
-            return self.contact_model(torch.from_numpy(np.ascontiguousarray(inputs, np.float32)))
+            return self._contact_fast(x.contiguous(memory_format=_LAYOUT))
+
+    def slip_probabilities(self, inputs: np.ndarray) -> np.ndarray:
+        """Slip-state probabilities (B, 4) for a (B, C, S, S) batch of slip inputs.
+
+        The model's softmax reweighted by ``slip_class_weights`` and renormalised.
+        """
+        x = torch.from_numpy(np.ascontiguousarray(inputs, np.float32))
+        with torch.inference_mode():
+            p = torch.softmax(self._slip_fast(x.contiguous(memory_format=_LAYOUT)), 1).numpy()
+        p = p * self._class_weights
+        return p / np.maximum(p.sum(axis=1, keepdims=True), 1e-12)
 
     def decode_contact(
         self, out: torch.Tensor, shape: tuple[int, int], mm_per_px: float
@@ -223,28 +312,30 @@ class CNNEstimator(Estimator):
         )
 
     def _refined(
-        self, contact: ContactEstimate, rgb: np.ndarray, rgb_ref: np.ndarray, mm_per_px: float
+        self,
+        contact: ContactEstimate,
+        rgb: np.ndarray,
+        rgb_ref: np.ndarray,
+        mm_per_px: float,
+        half: np.ndarray,
+        ref_half: np.ndarray,
     ) -> ContactEstimate:
         if self.refiner is None or contact.line is None:
             return contact
         line = contact.line
         width_m = contact.area_mm2 * 1e-6 / max(line.length_m, 1e-4)
         contact.line = self.refiner.refine(
-            rgb, rgb_ref, mm_per_px, line, width_m, self._marker_mask
+            rgb, rgb_ref, mm_per_px, line, width_m, half, ref_half, contact.centroid_px
         )
         return contact
 
-    def _slip(
-        self, contact: ContactEstimate, feats: np.ndarray, track: MarkerTrack | None
+    def _slip_state(
+        self, contact: ContactEstimate, p: np.ndarray, track: MarkerTrack | None
     ) -> SlipEstimate:
-        self._hist.append(feats)
         disp = None if track is None else track.displacement_px
         if not contact.contact:
-            self._hist.clear()
             return SlipEstimate(SlipState.NONE, 1.0, displacement_px=disp)
-        x = torch.from_numpy(slip_input(list(self._hist))[None])
-        with torch.inference_mode():
-            p = torch.softmax(self.slip_model(x), dim=1)[0].numpy()
+        p = p.copy()
         p[SlipState.NONE] = 0.0  # the contact model decides whether there is contact
         state = SlipState(int(np.argmax(p)))
         conf = float(p[state] / max(p.sum(), 1e-9))
@@ -259,27 +350,64 @@ class CNNEstimator(Estimator):
         markers_px: np.ndarray | None = None,
         t_s: float = 0.0,
     ) -> Estimate:
-        """See :meth:`Estimator.estimate_images`; ``markers_px`` (M x 2, u v) skips detection."""
+        """See :meth:`Estimator.estimate_images`; ``markers_px`` (M x 2, u v) are passed through."""
         rgb, rgb_ref, mm_per_px = validate_inputs(rgb, rgb_ref, mm_per_px, t_s)
         t0 = time.perf_counter()
-        self._marker_mask = None
-        track = self._track(rgb, rgb_ref, markers_px)
+        track = self._track(rgb_ref, markers_px)
+        ref_half = self._reference(rgb_ref)
+        half = self._half(rgb)
+        x, feats = self.pre.inputs(half)
         t1 = time.perf_counter()
-        out = self.contact_outputs(contact_input(rgb, rgb_ref)[None])[0]
+        out = self.contact_outputs(x[None])[0]
         contact = self._refined(
-            self.decode_contact(out, rgb.shape[:2], mm_per_px), rgb, rgb_ref, mm_per_px
+            self.decode_contact(out, rgb.shape[:2], mm_per_px),
+            rgb,
+            rgb_ref,
+            mm_per_px,
+            half,
+            ref_half,
         )
         t2 = time.perf_counter()
-        pts = None
-        if track is not None:
-            pts = np.where(track.found[:, None], track.markers_px, np.nan)
-        feats = slip_frame_features(
-            rgb, rgb_ref, pts, None if track is None else track.ref_px, pitch_px=self._pitch
-        )
-        slip = self._slip(contact, feats, track)
+        if contact.contact:
+            self._hist.append(feats)
+            p = self.slip_probabilities(slip_input(list(self._hist))[None])[0]
+            p = self._belief = self._filter(p, self._belief)
+        else:
+            self._hist.clear()
+            self._belief = None
+            p = np.zeros(4)
+        slip = self._slip_state(contact, p, track)
         t3 = time.perf_counter()
         lat = {"markers": (t1 - t0) * 1e3, "contact": (t2 - t1) * 1e3, "slip": (t3 - t2) * 1e3}
         return Estimate(contact, slip, track, lat, float(t_s))
+
+    def _batch_inputs(
+        self, rgbs: np.ndarray | list[np.ndarray], rgb_ref: np.ndarray
+    ) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
+        frames = [validate_pair(f, rgb_ref)[0] for f in rgbs]
+        ref_half = self._reference(validate_pair(rgb_ref, rgb_ref)[1])
+        halves = [self._half(f) for f in frames]
+        S = self.pre.size
+        xs = np.empty((len(frames), 4, S, S), np.float32)
+        feats = np.empty((len(frames), 2, S, S), np.float32)
+        for i, h in enumerate(halves):
+            xs[i], feats[i] = self.pre.inputs(h)
+        return frames, halves, ref_half, xs, feats
+
+    def _contacts(
+        self, rgbs: np.ndarray | list[np.ndarray], rgb_ref: np.ndarray, mm_per_px: float, batch: int
+    ) -> tuple[list[ContactEstimate], np.ndarray]:
+        frames, halves, ref_half, xs, feats = self._batch_inputs(rgbs, rgb_ref)
+        ref = validate_pair(rgb_ref, rgb_ref)[1]
+        outs = torch.cat(
+            [self.contact_outputs(xs[i : i + batch]) for i in range(0, len(xs), batch)]
+        )
+        shape = frames[0].shape[:2]
+        contacts = [
+            self._refined(self.decode_contact(o, shape, mm_per_px), f, ref, mm_per_px, h, ref_half)
+            for o, f, h in zip(outs, frames, halves, strict=True)
+        ]
+        return contacts, feats
 
     def estimate_contacts(
         self,
@@ -290,14 +418,51 @@ class CNNEstimator(Estimator):
     ) -> list[ContactEstimate]:
         """Contact geometry of many frames of one sensor at once (batched, stateless)."""
         mm_per_px = validate_mm_per_px(mm_per_px)
-        frames = list(rgbs)
-        if not frames:
+        if len(rgbs) == 0:
             return []
-        inputs = np.stack([contact_input(f, rgb_ref) for f in frames])
-        shape = validate_pair(frames[0], rgb_ref)[0].shape[:2]
-        outs = [self.contact_outputs(inputs[i : i + batch]) for i in range(0, len(inputs), batch)]
-        self._marker_mask = None
+        return self._contacts(rgbs, rgb_ref, mm_per_px, batch)[0]
+
+    def estimate_sequence(
+        self,
+        rgbs: np.ndarray | list[np.ndarray],
+        rgb_ref: np.ndarray,
+        mm_per_px: float,
+        t_s: np.ndarray | list[float] | None = None,
+        batch: int = 256,
+    ) -> list[Estimate]:
+        """Estimates of a whole sequence (one episode, frames in order) with batched models.
+
+        The same results as :meth:`estimate_images` frame by frame after :meth:`reset`
+        (contact and slip), but both models run over the batch at once; the estimator's
+        own sequence state (slip clip and filter) is not used.
+        """
+        mm_per_px = validate_mm_per_px(mm_per_px)
+        n = len(rgbs)
+        if n == 0:
+            return []
+        times = np.zeros(n) if t_s is None else np.asarray(t_s, np.float64).reshape(n)
+        t0 = time.perf_counter()
+        contacts, feats = self._contacts(rgbs, rgb_ref, mm_per_px, batch)
+        t1 = time.perf_counter()
+        clips, rows, hist = [], [], []
+        for i, c in enumerate(contacts):
+            if c.contact:
+                hist = [*hist[-(CLIP - 1) :], feats[i]]
+                clips.append(slip_input(hist))
+                rows.append(i)
+            else:
+                hist = []
+        probs = np.zeros((n, 4))
+        for k in range(0, len(clips), batch):
+            probs[rows[k : k + batch]] = self.slip_probabilities(np.stack(clips[k : k + batch]))
+        belief = None
+        for i, c in enumerate(contacts):
+            belief = self._filter(probs[i], belief) if c.contact else None
+            if belief is not None:
+                probs[i] = belief
+        t2 = time.perf_counter()
+        lat = {"markers": 0.0, "contact": (t1 - t0) * 1e3 / n, "slip": (t2 - t1) * 1e3 / n}
         return [
-            self._refined(self.decode_contact(o, shape, mm_per_px), f, rgb_ref, mm_per_px)
-            for o, f in zip(torch.cat(outs), frames, strict=True)
+            Estimate(c, self._slip_state(c, probs[i], None), None, dict(lat), float(times[i]))
+            for i, c in enumerate(contacts)
         ]

@@ -69,85 +69,85 @@ def _block(cin: int, cout: int, stride: int) -> nn.Sequential:
 class ContactCNN(nn.Module):
     """Contact presence, type, line, centroid and area with per-output uncertainty.
 
-    Input: (B, 4, 96, 96) from :func:`~tacdex.perception.cnn.preprocess.contact_input`;
-    two coordinate channels (x, y in [-1, 1]) are appended inside, so positions can be read.
+    Input: (B, 4, 80, 80) from :func:`~tacdex.perception.cnn.preprocess.contact_input`.
+    Four stride-2 convolutions bring the canvas to 5 x 5 cells; the first adds a learned
+    per-position bias (the network can read positions, like appended coordinate channels
+    but at no cost), and a fully connected head reads the cells in place. About 3.5 M
+    multiply-adds per frame.
     """
 
     kind = "contact"
     channels = CONTACT_CHANNELS
     size = CONTACT_SIZE
 
-    def __init__(self, width: int = 16) -> None:
+    def __init__(self, width: int = 16, hidden: int = 128) -> None:
         super().__init__()
-        self.config = {"width": int(width)}
+        self.config = {"width": int(width), "hidden": int(hidden)}
         w = width
+        half = self.size // 2
+        self.stem = nn.Conv2d(self.channels, w, 3, stride=2, padding=1, bias=False)
+        self.position = nn.Parameter(torch.zeros(1, w, half, half))
         self.features = nn.Sequential(
-            _block(self.channels + 2, w, 2),  # 48
-            _block(w, 2 * w, 2),  # 24
-            _block(2 * w, 2 * w, 1),
-            _block(2 * w, 4 * w, 2),  # 12
-            _block(4 * w, 4 * w, 1),
-            _block(4 * w, 6 * w, 2),  # 6
-            _block(6 * w, 4 * w, 1),
+            nn.BatchNorm2d(w),
+            nn.ReLU(inplace=True),
+            _block(w, 2 * w, 2),  # 20
+            _block(2 * w, 3 * w, 2),  # 10
+            _block(3 * w, 4 * w, 2),  # 5
         )
+        cells = (self.size // 16) ** 2
         self.head = nn.Sequential(
             nn.Flatten(),
-            nn.Linear(4 * w * 36, 96),
+            nn.Linear(4 * w * cells, hidden),
             nn.ReLU(inplace=True),
-            nn.Linear(96, CONTACT_OUTPUTS),
+            nn.Linear(hidden, CONTACT_OUTPUTS),
         )
-        ys, xs = torch.meshgrid(
-            torch.linspace(-1, 1, self.size), torch.linspace(-1, 1, self.size), indexing="ij"
-        )
-        self.register_buffer("coords", torch.stack([xs, ys])[None], persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 4, 96, 96) float -> (B, ``CONTACT_OUTPUTS``) raw outputs (see module doc)."""
+        """(B, 4, 80, 80) float -> (B, ``CONTACT_OUTPUTS``) raw outputs (see module doc)."""
         check_input(x, self.channels, self.size, "ContactCNN")
         return self.head_forward(x.float())
 
     def head_forward(self, x: torch.Tensor) -> torch.Tensor:
         """The network without the input checks (for tracing and ONNX export)."""
-        x = torch.cat([x, self.coords.expand(x.shape[0], -1, -1, -1)], dim=1)
-        return self.head(self.features(x))
+        return self.head(self.features(self.stem(x) + self.position))
 
 
 class SlipCNN(nn.Module):
     """Slip state (none / stick / partial / gross) from a short clip.
 
-    Input: (B, 10, 64, 64) from :func:`~tacdex.perception.cnn.preprocess.slip_input`.
+    Input: (B, 6, 80, 80) from :func:`~tacdex.perception.cnn.preprocess.slip_input`.
+    Four stride-2 convolutions to 5 x 5 cells, then mean and max pooling over the cells
+    (slip shows anywhere in the contact: the same evidence counts wherever it lies) and a
+    small fully connected head. About 7 M multiply-adds per frame.
     """
 
     kind = "slip"
     channels = SLIP_CHANNELS
     size = SLIP_SIZE
 
-    def __init__(self, width: int = 24) -> None:
+    def __init__(self, width: int = 16, hidden: int = 64) -> None:
         super().__init__()
-        self.config = {"width": int(width)}
+        self.config = {"width": int(width), "hidden": int(hidden)}
         w = width
         self.features = nn.Sequential(
-            _block(self.channels, w, 2),  # 32
-            _block(w, 2 * w, 1),
-            _block(2 * w, 3 * w, 2),  # 16
-            _block(3 * w, 4 * w, 2),  # 8
-            _block(4 * w, 4 * w, 1),
-            _block(4 * w, 5 * w, 2),  # 4
+            _block(self.channels, w, 2),  # 40
+            _block(w, 2 * w, 2),  # 20
+            _block(2 * w, 4 * w, 2),  # 10
+            _block(4 * w, 8 * w, 2),  # 5
         )
         self.head = nn.Sequential(
-            nn.Linear(10 * w, 64), nn.ReLU(inplace=True), nn.Linear(64, SLIP_CLASSES)
+            nn.Linear(16 * w, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, SLIP_CLASSES)
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 10, 64, 64) float -> (B, 4) slip-state logits."""
+        """(B, 6, 80, 80) float -> (B, 4) slip-state logits."""
         check_input(x, self.channels, self.size, "SlipCNN")
         return self.head_forward(x.float())
 
     def head_forward(self, x: torch.Tensor) -> torch.Tensor:
         """The network without the input checks (for tracing and ONNX export)."""
         f = self.features(x)
-        pooled = torch.cat([f.mean(dim=(2, 3)), f.amax(dim=(2, 3))], dim=1)
-        return self.head(pooled)
+        return self.head(torch.cat([f.mean(dim=(2, 3)), f.amax(dim=(2, 3))], dim=1))
 
 
 MODEL_KINDS: dict[str, type[nn.Module]] = {"contact": ContactCNN, "slip": SlipCNN}

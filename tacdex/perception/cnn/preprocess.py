@@ -1,19 +1,28 @@
 """The CNN models' own preprocessing: any resolution in, fixed small square tensors out.
 
-Contact input (:func:`contact_input`, ``CONTACT_CHANNELS`` x ``CONTACT_SIZE`` square):
-both images are shrunk by area averaging so that the longer side is ``size`` px (aspect
-kept), the colour difference is normalised by the reference brightness
-(``(I - R) / (R + 16)``, clipped to +-4: vignetting and uneven light cancel), the result is
-centred on a zero (no-contact) square canvas, and a fourth channel marks the valid image
-area. Centring keeps the sensor origin at the canvas centre, so the line labels are image
-geometry in *canvas units*: a length of 1 is half the canvas side, i.e.
-``x_px * s / (size / 2)`` with ``s = size / max(H, W)`` (:func:`px_to_canvas`).
+Both models read the same reduced image (:func:`shrink`): the frame is halved by exact
+2 x 2 averaging (``cv2.INTER_LINEAR`` at a factor of 2) while it is at least twice the
+target, then area-averaged (``cv2.INTER_AREA``) so that its longer side is ``size`` px
+(aspect kept). A GelSlim 320 x 427 frame becomes 60 x 80 (5.3 image px per cell). The
+colour difference is normalised by the reference brightness (``(I - R) / (R + 16)``,
+clipped to +-4: vignetting and uneven light cancel) and centred on a zero (no-contact)
+square canvas with a channel marking the valid image area. Centring keeps the sensor
+origin at the canvas centre, so the line labels are image geometry in *canvas units*: a
+length of 1 is half the canvas side, i.e. ``x_px * s / (size / 2)`` with
+``s = size / max(H, W)`` (:func:`px_to_canvas`).
 
-Slip input (:func:`slip_input`, ``SLIP_CHANNELS`` x ``SLIP_SIZE``): a clip of ``CLIP``
-frames (oldest first) reduced to grey differences and the marker displacement field
-(splatted onto the canvas by normalised Gaussian convolution, in units of the marker pitch),
-as the current value plus two frame-to-frame changes of each, and the marker-coverage
-weight. Missing markers (NaN positions) carry zero weight.
+Contact input (:func:`contact_input`, ``CONTACT_CHANNELS`` x ``CONTACT_SIZE`` square): the
+three normalised colour-difference channels and the valid-area channel.
+
+Slip input (:func:`slip_input`, ``SLIP_CHANNELS`` x ``SLIP_SIZE``): the last ``CLIP``
+frames reduced to their grey normalised differences (:func:`slip_frame_features`): the
+current one, its changes over 1, 2, 4 and 8 frames (:data:`LAGS`: the moving markers and
+the moving contact show there, for fast and slow slides alike) and the valid-area
+channel. No marker detection is needed.
+
+:class:`Preprocessor` does the same with the reference reduced once (the estimator's
+per-frame path); :func:`contact_input` / :func:`slip_frame_features` are the stateless
+forms (training, tests) and give identical tensors.
 
 Rotating an image by 90 degrees (``np.rot90``) rotates its canvas the same way, so the
 model's tensors can be augmented by rotation directly (:func:`rot90_labels`).
@@ -29,15 +38,16 @@ import numpy as np
 from tacdex.errors import InputError
 from tacdex.perception.io import validate_mm_per_px, validate_pair
 
-CONTACT_SIZE = 96
+CONTACT_SIZE = 80
 CONTACT_CHANNELS = 4
-SLIP_SIZE = 64
-CLIP = 3
-SLIP_CHANNELS = 10
-#: gains of the slip channels: displacement (per pitch), displacement change, grey change.
-DISP_GAIN = 4.0
-VEL_GAIN = 20.0
-GREY_VEL_GAIN = 4.0
+SLIP_SIZE = CONTACT_SIZE
+#: frames of history the slip input reads (the current one and LAGS[-1] before it)
+LAGS: tuple[int, ...] = (1, 2, 4, 8)
+CLIP = LAGS[-1] + 1
+SLIP_CHANNELS = len(LAGS) + 2
+#: gain of the changes of the grey difference over the LAGS in the slip input
+GREY_VEL_GAIN = 6.0
+_CLIP_DIFF = 4.0
 
 
 def canvas_scale(shape: tuple[int, int], size: int) -> float:
@@ -45,7 +55,7 @@ def canvas_scale(shape: tuple[int, int], size: int) -> float:
     return size / max(shape)
 
 
-def _fit(shape: tuple[int, int], size: int) -> tuple[int, int]:
+def fit_shape(shape: tuple[int, int], size: int) -> tuple[int, int]:
     """Reduced (h, w), rounded to the parity of ``size`` so the image stays centred."""
     s = canvas_scale(shape, size)
     out = []
@@ -55,6 +65,22 @@ def _fit(shape: tuple[int, int], size: int) -> tuple[int, int]:
             m += 1 if m < size else -1
         out.append(min(m, size))
     return out[0], out[1]
+
+
+def halve(img: np.ndarray) -> np.ndarray:
+    """``img`` at half resolution by 2 x 2 averaging (bilinear at an exact factor 2)."""
+    h, w = img.shape[:2]
+    return cv2.resize(img, (w // 2, h // 2), interpolation=cv2.INTER_LINEAR)
+
+
+def shrink(img: np.ndarray, fit_hw: tuple[int, int]) -> np.ndarray:
+    """``img`` reduced to ``fit_hw`` (h, w): exact halvings, then area averaging."""
+    fh, fw = fit_hw
+    while img.shape[0] >= 2 * fh and img.shape[1] >= 2 * fw:
+        img = halve(img)
+    if img.shape[:2] != (fh, fw):
+        img = cv2.resize(img, (fw, fh), interpolation=cv2.INTER_AREA)
+    return img
 
 
 def px_to_canvas(value_px: np.ndarray | float, shape: tuple[int, int], size: int) -> np.ndarray:
@@ -69,165 +95,105 @@ def canvas_to_m(
     return np.asarray(value, np.float64) * (size / 2) / canvas_scale(shape, size) * mm_per_px * 1e-3
 
 
-def reduce_pair(rgb: np.ndarray, rgb_ref: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """Area-averaged float32 copies of an image and its reference, longer side ~ ``size``."""
-    h, w = _fit(rgb.shape[:2], size)
-    a = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32)
-    b = cv2.resize(rgb_ref, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32)
-    return a, b
+class Preprocessor:
+    """Model inputs of frames of one sensor, with the reference reduced once.
 
+    Args:
+        size: canvas side (both models use the same canvas).
+    """
 
-def _centre(img: np.ndarray, size: int) -> np.ndarray:
-    """Place ``img`` (h, w, C) in the middle of a zero (size, size, C) canvas."""
-    h, w = img.shape[:2]
-    out = np.zeros((size, size, img.shape[2]), np.float32)
-    top, left = (size - h) // 2, (size - w) // 2
-    out[top : top + h, left : left + w] = img
-    return out
+    def __init__(self, size: int = CONTACT_SIZE) -> None:
+        self.size = int(size)
+        self._key: tuple | None = None
+        self._fit: tuple[int, int] = (0, 0)
+        self._ref = np.zeros((0, 0, 3), np.float32)
+        self._inv = np.zeros((0, 0, 3), np.float32)
+        self._slices: tuple[slice, slice] = (slice(0), slice(0))
+        self._valid = np.zeros((self.size, self.size), np.float32)
+
+    def set_reference(self, rgb_ref: np.ndarray) -> None:
+        """Reduce a (validated) reference image unless it is the one already held."""
+        key = (rgb_ref.ctypes.data, rgb_ref.shape, rgb_ref[::17, ::13].tobytes())
+        if key == self._key:
+            return
+        fit = fit_shape(rgb_ref.shape[:2], self.size)
+        ref = shrink(rgb_ref, fit).astype(np.float32)
+        self._fit, self._ref = fit, ref
+        self._inv = (1.0 / (ref + 16.0)).astype(np.float32)
+        top, left = (self.size - fit[0]) // 2, (self.size - fit[1]) // 2
+        self._slices = (slice(top, top + fit[0]), slice(left, left + fit[1]))
+        self._valid = np.zeros((self.size, self.size), np.float32)
+        self._valid[self._slices] = 1.0
+        self._key = key
+
+    def difference(self, img: np.ndarray) -> np.ndarray:
+        """Normalised colour difference (h, w, 3) of a (validated) frame of the reference.
+
+        ``img`` may be the frame or any exact halving of it (:func:`halve`).
+        """
+        small = shrink(img, self._fit)
+        d = cv2.subtract(small, self._ref, dtype=cv2.CV_32F)
+        cv2.multiply(d, self._inv, dst=d)
+        np.clip(d, -_CLIP_DIFF, _CLIP_DIFF, out=d)
+        return d
+
+    def inputs(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(contact input (4, S, S), slip frame features (2, S, S)) of one frame."""
+        d = self.difference(img)
+        S = self.size
+        x = np.zeros((CONTACT_CHANNELS, S, S), np.float32)
+        rows, cols = self._slices
+        x[:3, rows, cols] = d.transpose(2, 0, 1)
+        x[3] = self._valid
+        feats = np.empty((2, S, S), np.float32)
+        np.mean(x[:3], axis=0, out=feats[0])
+        feats[1] = self._valid
+        return x, feats
 
 
 def normalised_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``(a - b) / (b + 16)`` clipped to [-4, 4] (float32 images 0-255)."""
-    return np.clip((a - b) / (b + 16.0), -4.0, 4.0)
+    return np.clip((a - b) / (b + 16.0), -_CLIP_DIFF, _CLIP_DIFF)
 
 
 def contact_input(rgb: np.ndarray, rgb_ref: np.ndarray, size: int = CONTACT_SIZE) -> np.ndarray:
     """Contact-model input, float32 (``CONTACT_CHANNELS``, size, size), see the module doc."""
     rgb, rgb_ref = validate_pair(rgb, rgb_ref)
-    a, b = reduce_pair(rgb, rgb_ref, size)
-    d = normalised_difference(a, b)
-    valid = np.ones((*d.shape[:2], 1), np.float32)
-    x = _centre(np.concatenate([d, valid], axis=2), size)
-    return np.ascontiguousarray(x.transpose(2, 0, 1))
+    p = Preprocessor(size)
+    p.set_reference(rgb_ref)
+    return p.inputs(rgb)[0]
 
 
-def grey_difference(rgb: np.ndarray, rgb_ref: np.ndarray, size: int = SLIP_SIZE) -> np.ndarray:
-    """Grey normalised difference of an image on the slip canvas, float32 (size, size)."""
-    a, b = reduce_pair(rgb, rgb_ref, size)
-    d = normalised_difference(a, b).mean(axis=2, keepdims=True)
-    return _centre(d, size)[:, :, 0]
-
-
-def marker_field(
-    markers_px: np.ndarray,
-    markers_ref_px: np.ndarray,
-    shape: tuple[int, int],
-    size: int = SLIP_SIZE,
-    pitch_px: float | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Marker displacement field on the canvas: (2, size, size) in pitch units and weight.
-
-    ``markers_px`` rows that are NaN (lost markers) are left out. The field is the
-    Gaussian-weighted mean of nearby markers' displacements (sigma = half the pitch);
-    the weight (size, size) in [0, 1] says how well markers cover each cell. ``pitch_px``
-    (the reference grid's pitch) is measured from ``markers_ref_px`` when not given.
-    """
-    ref = np.asarray(markers_ref_px, np.float64)
-    cur = np.asarray(markers_px, np.float64)
-    if ref.ndim != 2 or ref.shape[1] != 2 or cur.shape != ref.shape:
-        raise InputError(f"markers must be matching (M, 2) arrays, got {cur.shape} and {ref.shape}")
-    if len(ref) < 3 or not np.all(np.isfinite(ref)):
-        raise InputError("reference markers must be a finite (M >= 3, 2) array")
-    pitch = float(pitch_px) if pitch_px is not None else grid_pitch(ref)
-    s = canvas_scale(shape, size)
-    H, W = shape
-    ok = np.all(np.isfinite(cur), axis=1)
-    d = (cur[ok] - ref[ok]) / pitch * DISP_GAIN
-    cu = (ref[ok, 0] - (W - 1) / 2) * s + (size - 1) / 2
-    cv = (ref[ok, 1] - (H - 1) / 2) * s + (size - 1) / 2
-    j = np.clip(np.round(cu).astype(np.int64), 0, size - 1)
-    i = np.clip(np.round(cv).astype(np.int64), 0, size - 1)
-    acc = np.zeros((3, size, size), np.float32)
-    np.add.at(acc[0], (i, j), d[:, 0])
-    np.add.at(acc[1], (i, j), d[:, 1])
-    np.add.at(acc[2], (i, j), 1.0)
-    sigma = max(0.5, 0.5 * pitch * s)
-    for c in range(3):
-        acc[c] = cv2.GaussianBlur(acc[c], (0, 0), sigma)
-    full = _full_weight(ref, shape, size, sigma)
-    w = acc[2]
-    field = acc[:2] / np.maximum(w, 1e-6)[None]
-    field[:, w < 1e-3 * full.max()] = 0.0
-    weight = np.clip(w / np.maximum(full, 1e-6), 0.0, 1.0) * (full > 1e-3 * full.max())
-    return field.astype(np.float32), weight.astype(np.float32)
-
-
-_WEIGHT_CACHE: dict[tuple, np.ndarray] = {}
-
-
-def grid_pitch(ref_px: np.ndarray) -> float:
-    """Marker grid pitch (px): median nearest-neighbour distance of the reference markers."""
-    from scipy.spatial import cKDTree
-
-    ref = np.asarray(ref_px, np.float64)
-    d, _ = cKDTree(ref).query(ref, k=2)
-    return max(float(np.median(d[:, 1])), 1e-3)
-
-
-def _full_weight(ref: np.ndarray, shape: tuple[int, int], size: int, sigma: float) -> np.ndarray:
-    """Splat weight of the complete reference grid (normaliser of the coverage weight)."""
-    key = (ref[:: max(1, len(ref) // 16)].tobytes(), len(ref), shape, size, round(sigma, 6))
-    if key not in _WEIGHT_CACHE:
-        s = canvas_scale(shape, size)
-        H, W = shape
-        j = np.clip(
-            np.round((ref[:, 0] - (W - 1) / 2) * s + (size - 1) / 2).astype(int), 0, size - 1
-        )
-        i = np.clip(
-            np.round((ref[:, 1] - (H - 1) / 2) * s + (size - 1) / 2).astype(int), 0, size - 1
-        )
-        acc = np.zeros((size, size), np.float32)
-        np.add.at(acc, (i, j), 1.0)
-        if len(_WEIGHT_CACHE) > 64:
-            _WEIGHT_CACHE.clear()
-        _WEIGHT_CACHE[key] = cv2.GaussianBlur(acc, (0, 0), sigma)
-    return _WEIGHT_CACHE[key]
-
-
-def slip_frame_features(
-    rgb: np.ndarray,
-    rgb_ref: np.ndarray,
-    markers_px: np.ndarray | None,
-    markers_ref_px: np.ndarray | None,
-    size: int = SLIP_SIZE,
-    pitch_px: float | None = None,
-) -> np.ndarray:
-    """Per-frame slip features (4, size, size): grey difference, displacement (2), weight."""
-    grey = grey_difference(rgb, rgb_ref, size)
-    if markers_px is None or markers_ref_px is None:
-        field = np.zeros((2, size, size), np.float32)
-        weight = np.zeros((size, size), np.float32)
-    else:
-        field, weight = marker_field(markers_px, markers_ref_px, rgb.shape[:2], size, pitch_px)
-    return np.concatenate([grey[None], field, weight[None]], axis=0)
+def slip_frame_features(rgb: np.ndarray, rgb_ref: np.ndarray, size: int = SLIP_SIZE) -> np.ndarray:
+    """Per-frame slip features (2, size, size): grey normalised difference, valid area."""
+    rgb, rgb_ref = validate_pair(rgb, rgb_ref)
+    p = Preprocessor(size)
+    p.set_reference(rgb_ref)
+    return p.inputs(rgb)[1]
 
 
 def slip_input(features: list[np.ndarray]) -> np.ndarray:
-    """Slip-model input (``SLIP_CHANNELS``, S, S) from ``CLIP`` per-frame features, oldest first.
+    """Slip-model input (``SLIP_CHANNELS``, S, S) from up to ``CLIP`` frames' features.
 
-    Fewer frames (the start of a sequence) are padded by repeating the oldest one.
+    ``features`` are per-frame features (:func:`slip_frame_features`), oldest first, the
+    last one the current frame. Channels: the current grey difference, its change over
+    each of :data:`LAGS` frames (x ``GREY_VEL_GAIN``; slow and fast slides both show), and
+    the valid area. A short history (the start of a sequence) is padded by repeating the
+    oldest frame.
     """
     if not features:
         raise InputError("slip_input needs at least one frame's features")
     feats = list(features[-CLIP:])
-    while len(feats) < CLIP:
-        feats.insert(0, feats[0])
-    f0, f1, f2 = feats
-    grey = [f0[0], f1[0], f2[0]]
-    disp = [f0[1:3], f1[1:3], f2[1:3]]
-    out = np.concatenate(
-        [
-            disp[2],
-            (disp[2] - disp[1]) * (VEL_GAIN / DISP_GAIN),
-            (disp[1] - disp[0]) * (VEL_GAIN / DISP_GAIN),
-            grey[2][None],
-            ((grey[2] - grey[1]) * GREY_VEL_GAIN)[None],
-            ((grey[1] - grey[0]) * GREY_VEL_GAIN)[None],
-            np.minimum(f2[3], f1[3])[None],
-        ],
-        axis=0,
-    )
-    return np.ascontiguousarray(out, dtype=np.float32)
+    cur = feats[-1]
+    S = cur.shape[-1]
+    out = np.empty((SLIP_CHANNELS, S, S), np.float32)
+    out[0] = cur[0]
+    for i, lag in enumerate(LAGS, start=1):
+        past = feats[max(0, len(feats) - 1 - lag)]
+        np.subtract(cur[0], past[0], out=out[i])
+        out[i] *= GREY_VEL_GAIN
+    out[-1] = cur[1]
+    return out
 
 
 def line_labels(

@@ -1,16 +1,20 @@
-"""Sub-pixel refinement of a CNN contact line on the full difference image.
+"""Sub-pixel refinement of a CNN contact line on a strip of the half-resolution image.
 
-The contact CNN sees a 96 x 96 canvas (about 4.4 image px per cell on a GelSlim frame), so
+The contact CNN sees an 80 x 80 canvas (about 5.3 image px per cell on a GelSlim frame), so
 its line is good to a degree or so. :class:`LineRefiner` sharpens it on the image itself,
-guided by the CNN: it takes the marker-free, brightness-normalised colour difference of
-:class:`tacdex.perception.contact.ContactDetector` (half resolution), keeps only a band
-around the CNN line (its width from the CNN's contact width and offset uncertainty),
-thresholds inside the band relative to the band's own signal, and refits the line to
-those pixels: the principal axis gives the angle, and the ridge between the edge's two
-flanks (:func:`tacdex.perception.contact.ridge_offset`) gives the offset. Noise, light
-changes or marker residue outside the band cannot pull the fit; when the band holds too
-little signal, or the refit moves further than the CNN's uncertainty allows, the CNN line
-is kept.
+guided by the CNN, at a small fixed cost: it resamples only a *strip* around the CNN line
+(``cv2.warpAffine`` of the half-resolution image and reference into line coordinates: rows
+across the line, columns along it), removes the dark markers there (a grey-level black-hat
+finds them in either image; the colour difference is averaged over the other pixels, a
+normalised convolution), normalises it by the reference brightness, and refits the line to
+the strip pixels within a band around the CNN line (its width from the CNN's contact width
+and offset uncertainty), smoothed mostly along the line, thresholded relative to the
+band's own signal over the noise of the strip's outer rows: the principal axis of the
+signal-weighted pixels gives the angle, and the ridge between the
+edge's two flanks (:func:`tacdex.perception.line_fit.ridge_offset`) gives the offset.
+Noise, light changes or marker residue outside the band cannot pull the fit; when the band
+holds too little signal, or the refit moves further than the CNN's uncertainty allows, the
+CNN line is kept.
 """
 
 from __future__ import annotations
@@ -18,10 +22,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from tacdex.errors import ConfigError
-from tacdex.perception.contact import ContactDetector, LineEstimate, ridge_offset, wrap_line_angle
+from tacdex.perception.contact import LineEstimate
+from tacdex.perception.line_fit import ridge_offset, wrap_line_angle
 
 
 @dataclass(frozen=True)
@@ -30,24 +36,33 @@ class RefineConfig:
 
     Attributes:
         min_band_mm, max_band_mm: limits of the band's half-width (mm).
+        margin_mm: strip rows beyond the band on each side (noise statistics), and strip
+            columns beyond the CNN line's ends (mm).
         relative: threshold inside the band as a fraction of its robust peak signal.
         iterations: band re-centring passes.
         max_turn_deg: largest accepted angle change from the CNN line (deg).
         min_pixels: fewest above-threshold band pixels (half resolution) for a refit.
+        smooth_sigma_px: smoothing across the line (half-resolution px).
+        along_sigma_px: smoothing along the line (half-resolution px).
     """
 
     min_band_mm: float = 1.0
     max_band_mm: float = 4.0
+    margin_mm: float = 2.0
     relative: float = 0.25
     iterations: int = 2
     max_turn_deg: float = 8.0
     min_pixels: int = 12
+    smooth_sigma_px: float = 0.7
+    along_sigma_px: float = 4.0
 
     def __post_init__(self) -> None:
         if not (0 < self.min_band_mm <= self.max_band_mm):
             raise ConfigError(
                 "min_band_mm", self.min_band_mm, f"in (0, max_band_mm={self.max_band_mm}]"
             )
+        if not (math.isfinite(self.margin_mm) and 0.5 <= self.margin_mm <= 10):
+            raise ConfigError("margin_mm", self.margin_mm, "in [0.5, 10] mm")
         if not (0 <= self.relative < 1):
             raise ConfigError("relative", self.relative, "a fraction in [0, 1)")
         if not (isinstance(self.iterations, int) and 1 <= self.iterations <= 10):
@@ -56,27 +71,44 @@ class RefineConfig:
             raise ConfigError("max_turn_deg", self.max_turn_deg, "in (0, 90] deg")
         if not (isinstance(self.min_pixels, int) and self.min_pixels >= 3):
             raise ConfigError("min_pixels", self.min_pixels, "an integer >= 3")
+        for name in ("smooth_sigma_px", "along_sigma_px"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.3 <= v <= 10):
+                raise ConfigError(name, v, "in [0.3, 10] px")
+
+
+_KERNEL5 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+_SUM_CHANNELS = np.ones((1, 3), np.float32)
+
+
+def _quantile(values: np.ndarray, q: float) -> float:
+    """``np.percentile(values, 100 q)`` (linear interpolation) by a partial sort."""
+    pos = q * (values.size - 1)
+    k = int(pos)
+    if k + 1 >= values.size:
+        return float(np.partition(values, k)[k])
+    lo, hi = np.partition(values, (k, k + 1))[[k, k + 1]]
+    return float(lo + (pos - k) * (hi - lo))
 
 
 class LineRefiner:
-    """Refine CNN lines on the image (keeps a processed reference between calls)."""
+    """Refine CNN lines on the image (keeps the processed reference between calls)."""
 
     def __init__(self, config: RefineConfig | None = None) -> None:
         self.config = config or RefineConfig()
-        self.detector = ContactDetector()
-        self._grid_key: tuple[int, ...] | None = None
-        self._xy: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))
+        self._ref_key: tuple | None = None
+        self._ref_half = np.zeros((0, 0, 3), np.uint8)
+        self._gain = np.zeros((0, 0), np.float32)
 
-    def _grid(self, small: tuple[int, int], full: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-        key = (*small, *full)
-        if key != self._grid_key:
-            s = self.detector.config.scale
-            h, w = small
-            H, W = full
-            vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
-            self._xy = (uu * s + (s - 1) / 2 - (W - 1) / 2, vv * s + (s - 1) / 2 - (H - 1) / 2)
-            self._grid_key = key
-        return self._xy
+    def _reference(self, rgb_ref: np.ndarray, ref_half: np.ndarray | None) -> None:
+        key = (rgb_ref.ctypes.data, rgb_ref.shape, rgb_ref[::17, ::13].tobytes())
+        if key == self._ref_key:
+            return
+        half = ref_half if ref_half is not None else _halve(rgb_ref)
+        bright = cv2.GaussianBlur(half.astype(np.float32).mean(axis=2), (0, 0), 4.0)
+        self._ref_half = half
+        self._gain = (255.0 / np.maximum(bright, 8.0)).astype(np.float32)
+        self._ref_key = key
 
     def refine(
         self,
@@ -85,7 +117,9 @@ class LineRefiner:
         mm_per_px: float,
         line: LineEstimate,
         width_m: float,
-        marker_mask: np.ndarray | None = None,
+        half: np.ndarray | None = None,
+        ref_half: np.ndarray | None = None,
+        centre_px: tuple[float, float] | None = None,
     ) -> LineEstimate:
         """The refined line (or ``line`` unchanged when the image cannot support a refit).
 
@@ -94,40 +128,106 @@ class LineRefiner:
             mm_per_px: image scale.
             line: the CNN line (SI units) with its uncertainties.
             width_m: the CNN's contact width across the line (m).
-            marker_mask: H x W uint8 marker mask of ``rgb`` when already detected.
+            half, ref_half: ``rgb`` and ``rgb_ref`` at half resolution when already made
+                (:func:`tacdex.perception.cnn.preprocess.halve`).
+            centre_px: the contact centroid (u, v px), centring the strip along the line
+                (default: the foot of the perpendicular from the image centre).
         """
         cfg = self.config
+        self._reference(rgb_ref, ref_half)
+        img = half if half is not None else _halve(rgb)
+        H, W = rgb.shape[:2]
+        hh, hw = img.shape[:2]
+        sx, sy = W / hw, H / hh  # full-resolution px per half-resolution px
+        step = 0.5 * (sx + sy)
         m_px = mm_per_px * 1e-3
-        diff = self.detector.difference(rgb, rgb_ref, marker_mask)
-        x, y = self._grid(diff.shape, rgb.shape[:2])
-        sub = diff[::3, ::3]
-        med = float(np.median(sub))
-        floor = max(6.0, med + 6.0 * 1.4826 * float(np.median(np.abs(sub - med))))
         o_std = line.offset_std_m if math.isfinite(line.offset_std_m) else 0.0
-        half = 0.5 * max(width_m, 0.0) + 3.0 * o_std + 0.5e-3
-        band_px = float(np.clip(half * 1e3, cfg.min_band_mm, cfg.max_band_mm)) / mm_per_px
-        a, off_px = line.angle_rad, line.offset_m / m_px
-        t0 = 0.0
-        for _ in range(cfg.iterations):
+        half_band = 0.5 * max(width_m, 0.0) + 3.0 * o_std + 0.5e-3
+        band_px = float(np.clip(half_band * 1e3, cfg.min_band_mm, cfg.max_band_mm)) / mm_per_px
+        margin_px = cfg.margin_mm / mm_per_px
+        a0, off0 = line.angle_rad, line.offset_m / m_px
+        ca, sa = math.cos(a0), math.sin(a0)
+        cx0, cy0 = (W - 1) / 2, (H - 1) / 2
+        # strip geometry (full-resolution px): along-line extent around the contact centre
+        foot = np.array([cx0 - sa * off0, cy0 + ca * off0])
+        if centre_px is not None:
+            s_mid = (centre_px[0] - foot[0]) * ca + (centre_px[1] - foot[1]) * sa
+            s_half = 0.5 * max(line.length_m / m_px, 0.0) + margin_px
+            s_half = min(s_half, math.hypot(W, H) / 2)
+        else:  # the whole line across the image
+            s_mid, s_half = 0.0, math.hypot(W, H) / 2
+        n_cols = max(4, math.ceil(2 * s_half / step) + 1)
+        n_rows = max(4, math.ceil(2 * (band_px + margin_px) / step) + 1)
+        s0 = s_mid - 0.5 * (n_cols - 1) * step
+        t0 = -0.5 * (n_rows - 1) * step
+        # full px of strip pixel (j, i): foot + (s0 + j step) d + (t0 + i step) n
+        ox = foot[0] + s0 * ca - t0 * sa
+        oy = foot[1] + s0 * sa + t0 * ca
+        # ... and in half-resolution px: (u + 0.5) / sx - 0.5
+        M = np.array(
+            [
+                [step * ca / sx, -step * sa / sx, (ox + 0.5) / sx - 0.5],
+                [step * sa / sy, step * ca / sy, (oy + 0.5) / sy - 0.5],
+            ]
+        )
+        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+        size = (n_cols, n_rows)
+        a_img = cv2.warpAffine(img, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
+        b_img = cv2.warpAffine(
+            self._ref_half, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE
+        )
+        gain = cv2.warpAffine(self._gain, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
+        jj = step * np.arange(n_cols, dtype=np.float32)[None, :]
+        ii = step * np.arange(n_rows, dtype=np.float32)[:, None]
+        x = (ox + jj * ca) - ii * sa
+        y = (oy + jj * sa) + ii * ca
+        inside = (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1)
+        # markers removed by a grey-level closing (dark dots smaller than the kernel)
+        a_c = cv2.morphologyEx(a_img, cv2.MORPH_CLOSE, _KERNEL5)
+        b_c = cv2.morphologyEx(b_img, cv2.MORPH_CLOSE, _KERNEL5)
+        fv = cv2.subtract(a_c, b_c, dtype=cv2.CV_32F)
+        cv2.multiply(fv, cv2.merge((gain, gain, gain)), dst=fv)
+        # smoothing mostly along the line (strip columns): noise drops, the edge stays sharp
+        signed = cv2.GaussianBlur(fv, (0, 0), sigmaX=cfg.along_sigma_px, sigmaY=cfg.smooth_sigma_px)
+        diff = cv2.transform(np.abs(signed), _SUM_CHANNELS)
+        diff[~inside] = 0.0
+        # noise level: the strip's outer rows (beyond the band), where the CNN saw no contact
+        k_out = max(0, int((n_rows - 1) / 2 - (band_px + 0.5 * margin_px) / step))
+        outer = np.concatenate(
+            [diff[:k_out:2, ::2].ravel(), diff[n_rows - k_out :: 2, ::2].ravel()]
+        )
+        outer = outer[outer > 0]
+        floor = 6.0
+        if outer.size >= 8:
+            med = _quantile(outer, 0.5)
+            floor = max(floor, med + 6.0 * 1.4826 * _quantile(np.abs(outer - med), 0.5))
+        # fit in centred coordinates (px from the image centre), as the OpenCV detector
+        x -= cx0
+        y -= cy0
+        a, off_px = a0, off0
+        for it in range(cfg.iterations):
             ca, sa = math.cos(a), math.sin(a)
-            t_n = -sa * x + ca * y - off_px
-            band = np.abs(t_n) < band_px
+            band = np.abs(-sa * x + ca * y - off_px) < band_px
             vals = diff[band]
             above = vals[vals > floor]
             if above.size < cfg.min_pixels:
                 return line
-            thresh = max(floor, cfg.relative * float(np.percentile(above, 90)))
+            thresh = max(floor, cfg.relative * _quantile(above, 0.9))
             sel = band & (diff > thresh)
-            n = int(sel.sum())
+            px, py = x[sel], y[sel]
+            n = len(px)
             if n < cfg.min_pixels:
                 return line
-            px, py = x[sel], y[sel]
-            cx, cy = float(px.mean()), float(py.mean())
+            # moments weighted by the signal: pixels that flicker across the threshold
+            # with the noise carry little weight
+            wt = diff[sel]
+            wt /= wt.sum()
+            cx, cy = float(wt @ px), float(wt @ py)
             dx, dy = px - cx, py - cy
             cxx, cyy, cxy = (
-                float((dx * dx).mean()),
-                float((dy * dy).mean()),
-                float((dx * dy).mean()),
+                float(wt @ (dx * dx)),
+                float(wt @ (dy * dy)),
+                float(wt @ (dx * dy)),
             )
             a_new = wrap_line_angle(0.5 * math.atan2(2 * cxy, cxx - cyy))
             turn = (a_new - line.angle_rad + math.pi / 2) % math.pi - math.pi / 2
@@ -135,8 +235,9 @@ class LineRefiner:
                 return line
             a = a_new
             ca, sa = math.cos(a), math.sin(a)
-            t0 = ridge_offset(self.detector.signed[sel], -sa * dx + ca * dy)
-            off_px = -sa * cx + ca * cy + t0
+            off_px = -sa * cx + ca * cy
+            if it == cfg.iterations - 1:  # the ridge, once the band sits on the contact
+                off_px += ridge_offset(signed[sel], -sa * dx + ca * dy)
         tr, det = cxx + cyy, cxx * cyy - cxy * cxy
         disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
         lam1, lam2 = tr / 2 + disc, max(tr / 2 - disc, 1e-9)
@@ -147,3 +248,9 @@ class LineRefiner:
             math.sqrt(lam2 / (lam1 * n)),
             math.sqrt(lam2 / n) * m_px,
         )
+
+
+def _halve(img: np.ndarray) -> np.ndarray:
+    from tacdex.perception.cnn.preprocess import halve
+
+    return halve(img)

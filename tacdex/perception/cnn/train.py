@@ -4,7 +4,8 @@
 by episode), trains with AdamW and a cosine schedule on augmented samples
 (:mod:`tacdex.perception.cnn.augment`), validates after every epoch, stops early when the
 validation loss has not improved for ``patience`` epochs, and writes the best model (a
-plain-tensor checkpoint) with a training report beside it: ``<out>.report.json`` (the
+plain-tensor checkpoint, also after every improving epoch, so a stopped run leaves its
+best model so far) with a training report beside it: ``<out>.report.json`` (the
 metrics, per-epoch losses) and ``<out>.report.png`` (the loss curves).
 
 Determinism: for a given seed the run is bit-for-bit repeatable on the CPU (fixed thread
@@ -266,6 +267,23 @@ def train_model(
         if val_loss < best:
             best, best_epoch, best_metrics = val_loss, epoch + 1, metrics
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            if rank == 0:  # the best model so far is on disk: a stopped run leaves it
+                model.eval()
+                save_checkpoint(
+                    model,
+                    out,
+                    extra={
+                        "training": {
+                            "kind": config.kind,
+                            "seed": config.seed,
+                            "epochs_run": epoch + 1,
+                            "best_epoch": best_epoch,
+                            "best_val_loss": best,
+                            "validation": best_metrics,
+                            "complete": False,
+                        }
+                    },
+                )
         elif epoch + 1 - best_epoch >= config.patience:
             break
     if best_state is not None:
@@ -281,6 +299,7 @@ def train_model(
         "best_val_loss": best,
         "validation": best_metrics,
         "train_time_s": time.perf_counter() - t0,
+        "complete": True,
         "history": history,
     }
     if rank == 0:

@@ -1,0 +1,132 @@
+"""The live loop's two rates, its fast pose maths, and the pull's re-touch after sizing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from tacdex.control.execution import ExecutionConfig, execute
+from tacdex.control.placements import Box, PlanarPose
+from tacdex.control.primitives import pull_plan
+from tacdex.control.tasks import Task, default_task
+from tacdex.control.timeline import Timeline, contact_span, slice_plan
+from tacdex.sim.palm_world import PalmWorld, PalmWorldConfig, _pos_quat
+
+BOX = Box()
+
+
+def test_timeline_matches_scipy_slerp_and_linear_positions():
+    for primitive in ("pull", "pivot", "grasp"):
+        task = default_task(primitive)
+        tl = Timeline(slice_plan(task.plan, contact_span(task.plan)), 0.04, 0.8)
+        for j, mats in enumerate([tl.objs, *tl.palms]):
+            ref = Slerp(tl.t, Rotation.from_matrix(mats[:, :3, :3]))
+            for t in np.linspace(-0.05, tl.duration_s + 0.05, 41):
+                X = tl.object(t) if j == 0 else tl.palm(j - 1, t)
+                tc = min(max(t, 0.0), tl.duration_s)
+                np.testing.assert_allclose(X[:3, :3], ref([tc]).as_matrix()[0], atol=1e-12)
+                p = [np.interp(tc, tl.t, mats[:, k, 3]) for k in range(3)]
+                np.testing.assert_allclose(X[:3, 3], p, atol=1e-12)
+
+
+def test_pose_quaternions_and_measured_poses_match_scipy():
+    rng = np.random.default_rng(4)
+    mats = Rotation.random(300, random_state=5).as_matrix()
+    flips = [np.diag(v) for v in ([1.0, -1, -1], [-1.0, 1, -1], [-1.0, -1, 1])]
+    for R in [*mats, *flips]:
+        X = np.eye(4)
+        X[:3, :3] = R
+        X[:3, 3] = rng.normal(size=3)
+        pos, quat = _pos_quat(X)
+        np.testing.assert_allclose(Rotation.from_quat(quat).as_matrix(), R, atol=1e-12)
+        np.testing.assert_allclose(pos, X[:3, 3])
+    from tacdex.sim.pybullet_sensor import body_pose
+
+    with PalmWorld(PalmWorldConfig(image_noise=False)) as world:
+        world.step(10)
+        np.testing.assert_allclose(world.box_pose(), body_pose(world.client, world.box), atol=1e-12)
+        np.testing.assert_allclose(world.palm_pose(1), world.palms[1].sensor.X_WS(), atol=1e-12)
+
+
+def _short_pull(box_scale: float, feedback: str):
+    start, goal = PlanarPose(0.0, 0.0, 0.0, 0), PlanarPose(0.008, 0.0, 0.0, 0)
+    task = Task("pull", BOX, start, goal, pull_plan(BOX, start, goal))
+    true_box = Box(tuple(v * box_scale for v in BOX.size_m), BOX.mass_kg)
+    cfg = PalmWorldConfig(box_size_m=true_box.size_m, seed=2)
+    with PalmWorld(cfg, X_WO=start.matrix(true_box)) as world:
+        world.step(24)
+        steps0 = world.steps
+        result = execute(world, task, ExecutionConfig(feedback=feedback))
+        return result, world.steps - steps0, cfg
+
+
+def test_control_ticks_run_at_the_physics_rate_and_frames_at_the_sensor_rate():
+    r, steps, cfg = _short_pull(1.0, "oracle")
+    assert r.success
+    # one control tick per physics step; a sensor frame every physics_hz / sensor_hz ticks
+    assert r.ticks == steps
+    assert abs(r.frames - r.ticks * cfg.sensor_hz / cfg.physics_hz) <= 1.0
+    assert math.isclose(r.sim_time_s, steps / cfg.physics_hz)
+    out = r.as_json()
+    assert out["frames"] == r.frames and out["loop_hz"] > 0 and out["frame_hz"] > 0
+    frac = out["time_fraction"]
+    assert set(frac) == {"render", "estimate", "belief", "qp", "physics", "other"}
+    assert all(v >= 0.0 for v in frac.values())
+    assert math.isclose(sum(frac.values()), 1.0, abs_tol=1e-3)
+    assert frac["estimate"] == 0.0 and frac["render"] > 0.0  # oracle mode runs no estimator
+
+
+def test_pull_retouches_a_larger_box_and_then_sees_its_corner():
+    # the box is 15 % larger than the robot believes: the first touch measures its height,
+    # the palm backs off, moves to where the larger box's corner is in view, touches again
+    r, _, _ = _short_pull(1.15, "tactile")
+    assert r.counts.get("retouch") == 1
+    assert r.success
+    assert r.pose_est_err_m < 0.002
+
+
+def test_pull_on_the_nominal_box_needs_no_retouch():
+    r, _, _ = _short_pull(1.0, "tactile")
+    assert "retouch" not in r.counts  # the believed box's corner is already in view
+    assert r.success
+
+
+def test_probing_touch_locates_a_shifted_yawed_box():
+    from dataclasses import replace
+
+    from tacdex.control.execution import PROBE_CONFIG, probe_task
+
+    task = default_task("grasp")
+    # the box is 3 mm / -2 mm off and 4 deg yawed from where the grasp believes it to be
+    true = PlanarPose(0.003, -0.002, math.radians(4.0), 0)
+    with PalmWorld(PalmWorldConfig(seed=1), X_WO=true.matrix(BOX)) as world:
+        world.step(24)
+        X_true = world.box_pose()
+        r = execute(world, probe_task(task), replace(ExecutionConfig(), **PROBE_CONFIG))
+        moved = np.linalg.norm(world.box_pose()[:2, 3] - X_true[:2, 3])
+    assert r.estimate is not None and not r.aborted
+    assert moved < 0.0005  # the probing press does not push the box around
+    err = np.linalg.norm(r.estimate[:2, 3] - X_true[:2, 3])
+    yaw = math.atan2(r.estimate[1, 0], r.estimate[0, 0])
+    # the corner seen by touch recovers the unknown pose (initial error 3.6 mm / 4 deg)
+    assert err < 0.0015 and abs(yaw - math.radians(4.0)) < math.radians(1.5)
+    np.testing.assert_allclose(r.size_m, BOX.size_m, rtol=0.02)  # the height measures size
+
+
+def test_push_is_replanned_from_the_box_found_by_touch():
+    from tacdex.control.execution import replanned_push
+
+    task = default_task("push")
+    found = PlanarPose(0.004, -0.003, math.radians(-3.0), 0)
+    size = tuple(v * 1.1 for v in BOX.size_m)
+    new = replanned_push(task, found.matrix(Box(size)), size)
+    assert new.box.size_m == size and new.goal == task.goal
+    obj = new.plan.object.matrices()
+    np.testing.assert_allclose(obj[0], found.matrix(new.box), atol=1e-9)  # starts at the box
+    np.testing.assert_allclose(obj[-1], task.goal.matrix(new.box), atol=1e-6)  # ends at goal
+    # the pusher sits on the found box's rear face (its centre is half the x extent behind)
+    palm0 = new.plan.palms[0].matrices()[0]
+    rear = np.linalg.inv(obj[0]) @ palm0
+    np.testing.assert_allclose(rear[0, 3], -size[0] / 2, atol=1e-9)
