@@ -62,13 +62,24 @@ class ImageEffects:
 
         The same random draws and bytes as :meth:`add_noise`, without a new frame-sized array.
         """
-        if self.noise_std <= 0:
+        draw = self.draw_noise(reference)
+        if draw is None:
             return img
+        cv2.add(img, draw[0], dst=img)
+        return cv2.subtract(img, draw[1], dst=img)
+
+    def draw_noise(self, reference: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
+        """This frame's noise as (positive, negative) H x W x 3 uint8 views of the bank.
+
+        The image with noise is ``saturate(saturate(img + pos) - neg)``; None without noise.
+        Each call (except ``reference=True``) consumes the frame's random draws.
+        """
+        if self.noise_std <= 0:
+            return None
         H, W = self.shape
         if reference:
             k, dv, du = 0, 0, 0
         else:
             k = int(self.rng.integers(_BANK))
             dv, du = self.rng.integers(0, _PAD, 2).tolist()
-        cv2.add(img, self._pos[k, dv : dv + H, du : du + W], dst=img)
-        return cv2.subtract(img, self._neg[k, dv : dv + H, du : du + W], dst=img)
+        return self._pos[k, dv : dv + H, du : du + W], self._neg[k, dv : dv + H, du : du + W]

@@ -365,7 +365,10 @@ class GelSlimModel:
         contact_mask = np.zeros((H, W), bool)
         stick_mask = np.zeros((H, W), bool)
         markers_px = self.markers_ref_px.copy()
-        rgb = self._clean_ref.copy()
+        # The noise's positive half is added while the rest image is copied (one pass); the
+        # shaded ROI gets it again after it is drawn, the negative half comes last.
+        noise = self.effects.draw_noise()
+        rgb = self._clean_ref.copy() if noise is None else cv2.add(self._clean_ref, noise[0])
         normal_force, shear_force, n_contact, n_slip = 0.0, np.zeros(2), 0, 0
         line = None
         if work is not None:
@@ -415,6 +418,8 @@ class GelSlimModel:
             markers_px[inside] += moved
             if len(hr):
                 self._draw(rgb, depth_mm[rs, cs], field, work, hr, hc)
+                if noise is not None:
+                    cv2.add(rgb[rs, cs], noise[0][rs, cs], dst=rgb[rs, cs])
             contact_mask.reshape(-1)[idx] = True
             stick_mask.reshape(-1)[idx[~sh.slip]] = True
             normal_force = float(p.sum(dtype=np.float64)) * self.m_per_px**2
@@ -423,7 +428,7 @@ class GelSlimModel:
             if n_contact:
                 line = contact_line(shape, X_SO, rows, cols, self.m_per_px)
         return TactileFrame(
-            rgb=self.effects.add_noise_inplace(rgb),
+            rgb=rgb if noise is None else cv2.subtract(rgb, noise[1], dst=rgb),
             rgb_ref=self.rgb_ref,
             mm_per_px=cfg.mm_per_px,
             markers_px=markers_px,

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import subprocess
 import sys
 
@@ -139,16 +138,13 @@ def test_bad_training_input(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(
-    shutil.which("torchrun") is None
-    and not os.path.exists(os.path.join(os.path.dirname(sys.executable), "torchrun")),
-    reason="torchrun not installed",
-)
 def test_torchrun_two_processes(tiny_dataset, tmp_path):
-    torchrun = shutil.which("torchrun") or os.path.join(os.path.dirname(sys.executable), "torchrun")
     out = tmp_path / "ddp.pt"
+    # torchrun's own module, so the test never depends on what is on PATH
     cmd = [
-        torchrun,
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
         "--nproc_per_node",
         "2",
         "--master_port",
