@@ -221,26 +221,29 @@ class GelSlimModel:
         work: Roi,
         rows: np.ndarray,
         cols: np.ndarray,
-    ) -> None:
+    ) -> list[Roi]:
         """Shade the deformed gel, warp the markers and compose them into ``rgb`` over
-        ``work``; beyond the reach of the penetrated pixels (``rows``, ``cols`` in ``work``)
-        the gel keeps its rest shading and markers.
+        the band of ``work`` within the reach of the penetrated pixels (``rows``, ``cols``
+        in ``work``); beyond it the gel keeps its rest image, as outside ``work``.
 
-        The two lookups (shading table, marker warp) run on the band only; the cheap
-        per-pixel steps run once over the whole ROI (each OpenCV call has a fixed cost).
+        Only the surface slopes (which need each pixel's neighbours) are computed over the
+        whole ROI. Returns the band's rectangles (in ``work``) that were drawn.
         """
         rs, cs = work
         u, v = self.shader.table_coords(depth_mm, 1e-3)
-        inverse_map = cv2.subtract(self._grid[rs, cs], field)
-        shade = self._flat[rs, cs].copy()
-        layer = self._layer[rs, cs].copy()
+        grid, out = self._grid[rs, cs], rgb[rs, cs]
         border = cv2.BORDER_REPLICATE
-        for sr, sc in self._band(depth_mm.shape, rows, cols):
-            cv2.remap(
-                self._layer, inverse_map[sr, sc], None, cv2.INTER_LINEAR, layer[sr, sc], border
+        bands = self._band(depth_mm.shape, rows, cols)
+        for sr, sc in bands:
+            inverse_map = cv2.subtract(grid[sr, sc], field[sr, sc])
+            layer = cv2.remap(self._layer, inverse_map, None, cv2.INTER_LINEAR, None, border)
+            shade = self.shader.lookup(u[sr, sc], v[sr, sc])
+            roi = (
+                slice(rs.start + sr.start, rs.start + sr.stop),
+                slice(cs.start + sc.start, cs.start + sc.stop),
             )
-            self.shader.lookup(u[sr, sc], v[sr, sc], out=shade[sr, sc])
-        self._compose(shade, layer, work, out=rgb[rs, cs])
+            self._compose(shade, layer, roi, out=out[sr, sc])
+        return bands
 
     def _padded(self, roi: Roi) -> Roi:
         H, W = self.config.shape
@@ -417,9 +420,11 @@ class GelSlimModel:
             inside, moved = self._sampler.sample(field, work)
             markers_px[inside] += moved
             if len(hr):
-                self._draw(rgb, depth_mm[rs, cs], field, work, hr, hc)
+                drawn = self._draw(rgb, depth_mm[rs, cs], field, work, hr, hc)
                 if noise is not None:
-                    cv2.add(rgb[rs, cs], noise[0][rs, cs], dst=rgb[rs, cs])
+                    view, pos = rgb[rs, cs], noise[0][rs, cs]
+                    for sr, sc in drawn:
+                        cv2.add(view[sr, sc], pos[sr, sc], dst=view[sr, sc])
             contact_mask.reshape(-1)[idx] = True
             stick_mask.reshape(-1)[idx[~sh.slip]] = True
             normal_force = float(p.sum(dtype=np.float64)) * self.m_per_px**2
