@@ -45,7 +45,6 @@ from tacdex.control.loop_parts import (
     face_prior,
     pose_error,
     pull_view_shift,
-    rigid_inverse,
     safe_read,
     touch_scale,
     touching,
@@ -56,6 +55,7 @@ from tacdex.control.tactile_loop import FEEDBACK_MODES, TactileSensing
 from tacdex.control.tasks import Task
 from tacdex.control.timeline import Timeline, contact_span, slice_plan, view_shifts
 from tacdex.errors import ConfigError
+from tacdex.sim.transforms import invert
 
 #: Planned palm normal force per primitive (N), inside the setups' limits.
 PLANNED_FORCE_N = {"push": 1.0, "pull": 3.0, "pivot": 3.0, "grasp": 4.0}
@@ -312,7 +312,7 @@ def execute(
                     size = tuple(v * touch_scale(task, surface) for v in size)
                     sensing.set_size(size)
                 for j in range(n):  # prior at first contact: the box is where the plan says
-                    prior = rigid_inverse(X_WS[j]) @ E @ X_plan
+                    prior = invert(X_WS[j]) @ E @ X_plan
                     sensing.init_belief(j, face_prior(prior, size))
             ests = [
                 sensing.estimate(j, frames[j], press[j] if holding else 0.0, holding)
@@ -370,7 +370,7 @@ def execute(
                     if ctrl is not None:
                         c0 = time.perf_counter()
                         planned = [
-                            sensing.planned(rigid_inverse(X_WS[j]) @ E @ X_plan, force_plan)
+                            sensing.planned(invert(X_WS[j]) @ E @ X_plan, force_plan)
                             for j in range(n)
                         ]
                         cmd = ctrl.step(balanced(task, ests), planned, tf)

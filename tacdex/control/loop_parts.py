@@ -137,15 +137,6 @@ def pull_view_shift(task: Task, scale: float) -> np.ndarray:
     return tz(x, y, 0.0)
 
 
-def rigid_inverse(X: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid 4 x 4 transform."""
-    out = np.eye(4)
-    R = X[:3, :3]
-    out[:3, :3] = R.T
-    out[:3, 3] = -R.T @ X[:3, 3]
-    return out
-
-
 def belief_config(wcfg):
     """Object-belief settings for a world config: the sensor's calibrated skirt bias."""
     from tacdex.control.object_belief import BeliefConfig

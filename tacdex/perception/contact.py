@@ -188,7 +188,7 @@ class ContactEstimate:
         }
 
 
-def _quantile(values: np.ndarray, q: float) -> float:
+def quantile(values: np.ndarray, q: float) -> float:
     """``np.percentile(values, 100 q)`` (linear interpolation) by a partial sort."""
     pos = q * (values.size - 1)
     k = int(pos)
@@ -286,13 +286,13 @@ class ContactDetector:
         """Binary contact region (uint8 0/1, reduced grid) and its raw-fill fraction."""
         cfg = self.config
         sub = diff[::3, ::3].ravel()
-        med = _quantile(sub, 0.5)
-        mad = _quantile(np.abs(sub - med), 0.5)
+        med = quantile(sub, 0.5)
+        mad = quantile(np.abs(sub - med), 0.5)
         floor = max(cfg.min_threshold, med + cfg.threshold_sigmas * 1.4826 * mad)
         above = diff[diff > floor]
         # robust peak: a high percentile of the contact signal, not the maximum (one stray
         # marker residue must not move the threshold)
-        peak = _quantile(above, 0.9) if above.size >= 10 else floor
+        peak = quantile(above, 0.9) if above.size >= 10 else floor
         thresh = max(floor, cfg.relative * peak)
         raw = cv2.threshold(diff, thresh, 1, cv2.THRESH_BINARY)[1].astype(np.uint8)
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))

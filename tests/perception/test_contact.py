@@ -162,8 +162,8 @@ def test_pyramid_coarse_fill_matches_the_full_scale_definition(yaw):
 
 @pytest.mark.parametrize("n", [1, 2, 11, 3811])
 def test_partial_sort_quantile_equals_numpy_percentile(n):
-    from tacdex.perception.contact import _quantile
+    from tacdex.perception.contact import quantile
 
     a = np.random.default_rng(n).random(n).astype(np.float32)
     for q in (0.5, 0.9):
-        assert _quantile(a, q) == pytest.approx(float(np.percentile(a, 100 * q)), abs=1e-6)
+        assert quantile(a, q) == pytest.approx(float(np.percentile(a, 100 * q)), abs=1e-6)

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from tacdex.errors import ConfigError
-from tacdex.perception.contact import LineEstimate
+from tacdex.perception.contact import LineEstimate, quantile
 from tacdex.perception.line_fit import ridge_offset, wrap_line_angle
 
 
@@ -79,16 +79,6 @@ class RefineConfig:
 
 _KERNEL5 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
 _SUM_CHANNELS = np.ones((1, 3), np.float32)
-
-
-def _quantile(values: np.ndarray, q: float) -> float:
-    """``np.percentile(values, 100 q)`` (linear interpolation) by a partial sort."""
-    pos = q * (values.size - 1)
-    k = int(pos)
-    if k + 1 >= values.size:
-        return float(np.partition(values, k)[k])
-    lo, hi = np.partition(values, (k, k + 1))[[k, k + 1]]
-    return float(lo + (pos - k) * (hi - lo))
 
 
 class LineRefiner:
@@ -199,8 +189,8 @@ class LineRefiner:
         outer = outer[outer > 0]
         floor = 6.0
         if outer.size >= 8:
-            med = _quantile(outer, 0.5)
-            floor = max(floor, med + 6.0 * 1.4826 * _quantile(np.abs(outer - med), 0.5))
+            med = quantile(outer, 0.5)
+            floor = max(floor, med + 6.0 * 1.4826 * quantile(np.abs(outer - med), 0.5))
         # fit in centred coordinates (px from the image centre), as the OpenCV detector
         x -= cx0
         y -= cy0
@@ -212,7 +202,7 @@ class LineRefiner:
             above = vals[vals > floor]
             if above.size < cfg.min_pixels:
                 return line
-            thresh = max(floor, cfg.relative * _quantile(above, 0.9))
+            thresh = max(floor, cfg.relative * quantile(above, 0.9))
             sel = band & (diff > thresh)
             px, py = x[sel], y[sel]
             n = len(px)
