@@ -123,72 +123,23 @@ def test_track_reference_csv_and_task_flags(capsys, tmp_path) -> None:
     assert np.isfinite(out["rms_err_mm"])
 
 
-def test_bad_parameters_are_reported(capsys) -> None:
-    rc = run_cli(
-        [
-            "push",
-            "track",
-            "--controller",
-            "fom",
-            "--trajectory",
-            "line",
-            "--plant",
-            "model",
-            "--mass-kg",
-            "-1",
-            "--json",
-        ]
-    )
+@pytest.mark.parametrize(
+    ("flag", "value", "named"),
+    [
+        ("--mass-kg", "-1", "mass_kg"),
+        ("--horizon", "0", "horizon"),
+        ("--mu-pusher", "0", "mu_pusher"),
+        ("--x0", "1,2,3", "--x0"),
+    ],
+)
+def test_bad_parameters_are_reported(capsys, flag: str, value: str, named: str) -> None:
+    track = ["push", "track", "--controller", "fom", "--trajectory", "line", "--plant", "model"]
+    rc = run_cli([*track, flag, value, "--json"])
     assert rc == 2
-    assert "mass_kg" in capsys.readouterr().out
-    rc = run_cli(
-        [
-            "push",
-            "track",
-            "--controller",
-            "fom",
-            "--trajectory",
-            "line",
-            "--plant",
-            "model",
-            "--horizon",
-            "0",
-            "--json",
-        ]
-    )
-    assert rc == 2
-    rc = run_cli(
-        [
-            "push",
-            "track",
-            "--controller",
-            "fom",
-            "--trajectory",
-            "line",
-            "--plant",
-            "model",
-            "--mu-pusher",
-            "0",
-            "--json",
-        ]
-    )
-    assert rc == 2
-    rc = run_cli(
-        [
-            "push",
-            "track",
-            "--controller",
-            "fom",
-            "--trajectory",
-            "line",
-            "--plant",
-            "model",
-            "--x0",
-            "1,2,3",
-            "--json",
-        ]
-    )
-    assert rc == 2
+    assert named in capsys.readouterr().out
+
+
+def test_unknown_trajectory_is_refused() -> None:
     with pytest.raises(SystemExit):
         run_cli(["push", "track", "--controller", "fom", "--trajectory", "zigzag"])
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
-import osqp
 import pytest
+from osqp_helpers import solve_accurately
 
 from tacdex.control.pusher_slider.bnb import ModeBranchAndBound
 from tacdex.control.pusher_slider.fom import FOMController, osqp_settings
@@ -29,20 +29,7 @@ def setup():
 
 def _qp_solution(builder, x_nom, u_nom, e0, sched, lin):
     qp = builder.build(x_nom, u_nom, e0, sched, linearization=lin)
-    s = osqp.OSQP()
-    s.setup(
-        qp.P,
-        qp.q,
-        qp.A,
-        qp.l,
-        qp.u,
-        verbose=False,
-        eps_abs=1e-10,
-        eps_rel=1e-10,
-        max_iter=200000,
-        polishing=True,
-    )
-    r = s.solve(raise_error=False)
+    r = solve_accurately(qp)
     assert r.info.status == "solved"
     return qp, r.x
 
@@ -109,23 +96,6 @@ def test_gurobi_backend_agrees_with_scip_when_installed() -> None:
 # ---------------------------------------------------------------- branch and bound
 
 
-def _accurate_qp(qp):
-    s = osqp.OSQP()
-    s.setup(
-        qp.P,
-        qp.q,
-        qp.A,
-        qp.l,
-        qp.u,
-        verbose=False,
-        eps_abs=1e-10,
-        eps_rel=1e-10,
-        max_iter=200000,
-        polishing=True,
-    )
-    return s.solve(raise_error=False)
-
-
 def _random_window(model, n, traj, rng):
     cfg = MPCConfig(horizon=n, miqp_gap=1e-4, miqp_bnb_node_limit=-1, miqp_bnb_time_limit_s=30.0)
     ref = make_reference(traj, model, horizon=n, duration_s=3.0)
@@ -142,7 +112,7 @@ def _brute_force(ctrl, k, x):
     lin = ctrl.linearize(k, e0, x_nom, u_nom, om, c)
     best = (np.inf, None)
     for sched in itertools.product((STICK, UP, DOWN), repeat=ctrl.N):
-        r = _accurate_qp(b.build(x_nom, u_nom, e0, list(sched), linearization=lin))
+        r = solve_accurately(b.build(x_nom, u_nom, e0, list(sched), linearization=lin))
         if r.info.status == "solved" and r.info.obj_val < best[0]:
             best = (r.info.obj_val, np.array(sched))
     return best
@@ -197,7 +167,7 @@ def test_dual_bound_is_valid_for_any_multipliers() -> None:
     lvec, uvec = b.bounds(rhs, lo, hi, sched)
     qp = b.build(*fom.window(k)[:2], fom.error(k, x), sched)
     qp.l, qp.u = lvec, uvec  # the window's own bounds (measured p_y), as the B&B uses
-    r = _accurate_qp(qp)
+    r = solve_accurately(qp)
     assert r.info.status == "solved"
     opt = r.info.obj_val
     # tight at the optimal multipliers, a lower bound at any others
@@ -267,7 +237,7 @@ def test_bnb_groups_search_blocked_schedules() -> None:
         sched = np.append(np.array(g)[groups[:-1]], STICK)
         qp = b.build(x_nom, u_nom, fom.error(k, x), sched)
         qp.l, qp.u = b.bounds(rhs, lo, hi, sched)
-        r = _accurate_qp(qp)
+        r = solve_accurately(qp)
         if r.info.status == "solved":
             best = min(best, r.info.obj_val)
     assert res.status == "optimal"

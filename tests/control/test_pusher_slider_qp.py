@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-import osqp
 import pytest
+from osqp_helpers import solve_accurately
 
 from tacdex.control.pusher_slider.base import ControlStep, HybridMPC
 from tacdex.control.pusher_slider.fom import FOMController, default_family, learn_family
@@ -30,23 +30,6 @@ def setup():
     cfg = MPCConfig()
     ref = make_reference("eight", m, duration_s=3.0)
     return m, cfg, ref, QPBuilder(m, cfg)
-
-
-def _solve(qp, eps=1e-9):
-    s = osqp.OSQP()
-    s.setup(
-        qp.P,
-        qp.q,
-        qp.A,
-        qp.l,
-        qp.u,
-        verbose=False,
-        eps_abs=eps,
-        eps_rel=eps,
-        max_iter=200000,
-        polishing=True,
-    )
-    return s.solve(raise_error=False)
 
 
 def test_qp_sizes_and_structure(setup) -> None:
@@ -106,7 +89,7 @@ def test_qp_solution_obeys_the_linear_model(setup) -> None:
     N = cfg.horizon
     e0 = np.array([0.003, -0.004, 0.05, 0.002])
     qp = b.build(ref.x[: N + 1], ref.u[:N], e0, [0] * N)
-    r = _solve(qp)
+    r = solve_accurately(qp, eps=1e-9)
     assert r.info.status == "solved"
     assert qp.violation(r.x) < 1e-6
     assert qp.objective(r.x) == pytest.approx(r.info.obj_val, rel=1e-6)
@@ -202,5 +185,5 @@ def test_line_pusher_qp_builds_and_solves() -> None:
     b = QPBuilder(m, cfg)
     qp = b.build(ref.x[:11], ref.u[:10], np.array([0.002, 0.002, 0.02, 0.0]), [0] * 10)
     assert qp.n == 10 * (5 + 4) and qp.m == 10 * (4 + 3 * 2 + 2)
-    r = _solve(qp)
+    r = solve_accurately(qp, eps=1e-9)
     assert r.info.status == "solved" and qp.violation(r.x) < 1e-6
