@@ -158,7 +158,8 @@ def test_dual_bound_is_valid_for_any_multipliers() -> None:
     cfg, ref, k, x = _random_window(model, 6, "eight", rng)
     fom = FOMController(model, cfg, ref)
     fom.step(k, x)
-    Ax, rhs, lo, hi = fom.last_window
+    w = fom.last_window
+    Ax, rhs, lo, hi = w.Ax, w.rhs, w.lo, w.hi
     b = fom.builder
     bnb = ModeBranchAndBound(b, osqp_settings(cfg))
     assert bnb.rigorous  # every unweighted variable (the p_y errors) has a box row
@@ -225,7 +226,8 @@ def test_bnb_groups_search_blocked_schedules() -> None:
     cfg, ref, k, x = _random_window(model, 6, "eight", rng)
     fom = FOMController(model, cfg, ref)
     fom.step(k, x)
-    Ax, rhs, lo, hi = fom.last_window
+    w = fom.last_window
+    Ax, rhs, lo, hi = w.Ax, w.rhs, w.lo, w.hi
     b = fom.builder
     groups = np.array([0, 1, 1, 2, 2, -1])
     res = ModeBranchAndBound(b, osqp_settings(cfg)).solve(

@@ -45,6 +45,36 @@ class ControlStep:
         return int(self.schedule[0])
 
 
+@dataclass
+class LinearWindow:
+    """One step's linearised MPC data (SI units; rows per horizon step).
+
+    ``x_nom`` (N+1, 4) and ``u_nom`` (N, nu): the nominal window; ``e0`` (4,): the current
+    error in the nominal frame; ``Ad``, ``Bd``, ``c``: the discrete error dynamics
+    ``e_{k+1} = Ad e_k + Bd du_k + c``; ``Ax``: the QP constraint matrix's data for them;
+    ``rhs``: the dynamics rows' right-hand sides; ``lo``, ``hi``: the mode rows' bound
+    tables per mode (see :meth:`QPBuilder.mode_bound_tables`).
+    """
+
+    x_nom: np.ndarray
+    u_nom: np.ndarray
+    e0: np.ndarray
+    Ad: np.ndarray
+    Bd: np.ndarray
+    c: np.ndarray
+    Ax: np.ndarray
+    rhs: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+
+def a_changed(new: np.ndarray, old: np.ndarray | None, rtol: float = 1e-9) -> bool:
+    """Whether a constraint matrix's data changed by more than ``rtol`` (relative)."""
+    if old is None:
+        return True
+    return bool(np.max(np.abs(new - old)) > rtol * max(1.0, float(np.max(np.abs(new)))))
+
+
 class HybridMPC:
     """Base class: holds the model, config, reference and QP builder."""
 
@@ -111,6 +141,17 @@ class HybridMPC:
             du_bar,
             self.ref.v_ref_body[k : k + N],
             self.ref.dpy_ref[k : k + N],
+        )
+
+    def linear_window(self, k: int, x: np.ndarray) -> LinearWindow:
+        """Step ``k``'s linearised problem at state ``x`` (what every controller solves)."""
+        b = self.builder
+        x_nom, u_nom, om, c = self.window(k)
+        e0 = self.error(k, x)
+        Ad, Bd, c = self.linearize(k, e0, x_nom, u_nom, om, c)
+        lo, hi = b.mode_bound_tables(u_nom, x_nom[1:, 3], float(x[3]))
+        return LinearWindow(
+            x_nom, u_nom, e0, Ad, Bd, c, b.a_data(Ad, Bd), b.dynamics_rhs(Ad[0], e0, c), lo, hi
         )
 
     def remember_plan(self, k: int, du: np.ndarray, e: np.ndarray) -> None:

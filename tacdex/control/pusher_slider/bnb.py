@@ -44,6 +44,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from tacdex.control.pusher_slider.base import a_changed
 from tacdex.control.pusher_slider.params import DOWN, STICK, UP
 from tacdex.control.pusher_slider.qp import INF, QPBuilder
 from tacdex.errors import ConfigError
@@ -478,9 +479,7 @@ class ModeBranchAndBound:
 
     def _load_matrix(self, Ax: np.ndarray, root_bounds, lvec: np.ndarray, uvec: np.ndarray) -> None:
         """Set OSQP up on first use; afterwards move a changed ``A`` into it (refactorises)."""
-        changed = self._Ax is None or bool(
-            np.max(np.abs(Ax - self._Ax)) > 1e-9 * max(1.0, float(np.max(np.abs(Ax))))
-        )
+        changed = a_changed(Ax, self._Ax)
         if self.solver is None:
             root_bounds()
             self._setup(Ax, lvec, uvec)

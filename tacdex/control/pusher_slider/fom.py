@@ -16,7 +16,14 @@ from collections import Counter
 import numpy as np
 import osqp
 
-from tacdex.control.pusher_slider.base import ControlStep, HybridMPC, shift_plan, shift_rows
+from tacdex.control.pusher_slider.base import (
+    ControlStep,
+    HybridMPC,
+    LinearWindow,
+    a_changed,
+    shift_plan,
+    shift_rows,
+)
 from tacdex.control.pusher_slider.model import PusherSliderModel
 from tacdex.control.pusher_slider.params import DOWN, STICK, UP, MPCConfig
 from tacdex.control.pusher_slider.qp import QPBuilder
@@ -149,13 +156,6 @@ class ScheduleQP:
         return False
 
 
-def a_changed(new: np.ndarray, old: np.ndarray | None, rtol: float = 1e-9) -> bool:
-    """Whether a constraint matrix's data changed by more than ``rtol`` (relative)."""
-    if old is None:
-        return True
-    return bool(np.max(np.abs(new - old)) > rtol * max(1.0, float(np.max(np.abs(new)))))
-
-
 class FOMController(HybridMPC):
     """MPC over a family of mode schedules (one OSQP QP each), keeping the cheapest plan."""
 
@@ -181,7 +181,7 @@ class FOMController(HybridMPC):
         self._lu = [(np.empty(m), np.empty(m)) for _ in fam]
         self._Ax: np.ndarray | None = None
         #: ``(Ax, rhs, lo_tab, hi_tab)`` of the last step (reused by the MIQP controller)
-        self.last_window: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.last_window: LinearWindow | None = None
 
     def reset(self) -> None:
         super().reset()
@@ -192,25 +192,21 @@ class FOMController(HybridMPC):
         t0 = time.perf_counter()
         c0 = time.thread_time()
         b = self.builder
-        x_nom, u_nom, om, c = self.window(k)
-        e0 = self.error(k, x)
-        Ad, Bd, c = self.linearize(k, e0, x_nom, u_nom, om, c)
-        Ax = b.a_data(Ad, Bd)
-        changed = a_changed(Ax, self._Ax)
+        w = self.last_window = self.linear_window(k, x)
+        changed = a_changed(w.Ax, self._Ax)
         if changed:
-            self._Ax = Ax
-        lo, hi = b.mode_bound_tables(u_nom, x_nom[1:, 3], float(x[3]))
-        rhs = b.dynamics_rhs(Ad[0], e0, c)
-        self.last_window = (Ax, rhs, lo, hi)
+            self._Ax = w.Ax
         best, best_obj = -1, np.inf
         for i, sched in enumerate(self.family):
-            lvec, uvec = b.bounds(rhs, lo, hi, sched, out=self._lu[i])
+            lvec, uvec = b.bounds(w.rhs, w.lo, w.hi, sched, out=self._lu[i])
             qp = self.qps[i]
-            if qp.solve(Ax, changed, lvec, uvec) and qp.obj < best_obj:
+            if qp.solve(w.Ax, changed, lvec, uvec) and qp.obj < best_obj:
                 best, best_obj = i, qp.obj
         statuses = [qp.status for qp in self.qps]
         if best < 0:
-            problem = b.build(x_nom, u_nom, e0, self.family[0], linearization=(Ad, Bd, c))
+            problem = b.build(
+                w.x_nom, w.u_nom, w.e0, self.family[0], linearization=(w.Ad, w.Bd, w.c)
+            )
             err = (
                 InfeasibleError
                 if all(q.status_val in _INFEASIBLE for q in self.qps)
@@ -219,7 +215,7 @@ class FOMController(HybridMPC):
             raise err(f"FOM: no schedule solved at step {k}", problem=problem, status=statuses)
         du, e = b_unpack(b, self.qps[best].x)
         self.remember_plan(k, du, e)
-        plan_u = u_nom + du
+        plan_u = w.u_nom + du
         dt = time.perf_counter() - t0
         dc = time.thread_time() - c0
         return ControlStep(

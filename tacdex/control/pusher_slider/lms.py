@@ -24,10 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tacdex.control.pusher_slider.base import ControlStep, HybridMPC
+from tacdex.control.pusher_slider.base import ControlStep, HybridMPC, a_changed
 from tacdex.control.pusher_slider.fom import (
     ScheduleQP,
-    a_changed,
     b_unpack,
     default_family,
     osqp_settings,
@@ -420,32 +419,27 @@ class LMSController(HybridMPC):
         t0 = time.perf_counter()
         c0 = time.thread_time()
         b = self.builder
-        x_nom, u_nom, om, c = self.window(k)
-        e0 = self.error(k, x)
-        cls, sched = self.classify(k, e0)
-        Ad, Bd, c = self.linearize(k, e0, x_nom, u_nom, om, c)
-        Ax = b.a_data(Ad, Bd)
-        changed = a_changed(Ax, self._Ax)
+        w = self.linear_window(k, x)
+        cls, sched = self.classify(k, w.e0)
+        changed = a_changed(w.Ax, self._Ax)
         if changed:
-            self._Ax = Ax
-        lo, hi = b.mode_bound_tables(u_nom, x_nom[1:, 3], float(x[3]))
-        rhs = b.dynamics_rhs(Ad[0], e0, c)
-        lvec, uvec = b.bounds(rhs, lo, hi, sched, out=self._lu)
-        ok = self.qp.solve(Ax, changed, lvec, uvec)
+            self._Ax = w.Ax
+        lvec, uvec = b.bounds(w.rhs, w.lo, w.hi, sched, out=self._lu)
+        ok = self.qp.solve(w.Ax, changed, lvec, uvec)
         fallback = False
         if not ok:
             # the learned schedule is infeasible here: try sticking before giving up
             fallback = True
             sched = self.fallback_family[0]
-            lvec, uvec = b.bounds(rhs, lo, hi, sched, out=self._lu)
-            ok = self.qp.solve(Ax, False, lvec, uvec)
+            lvec, uvec = b.bounds(w.rhs, w.lo, w.hi, sched, out=self._lu)
+            ok = self.qp.solve(w.Ax, False, lvec, uvec)
         if not ok:
-            problem = b.build(x_nom, u_nom, e0, sched, linearization=(Ad, Bd, c))
+            problem = b.build(w.x_nom, w.u_nom, w.e0, sched, linearization=(w.Ad, w.Bd, w.c))
             err = InfeasibleError if "infeasible" in self.qp.status else SolverError
             raise err(f"LMS: QP failed at step {k}", problem=problem, status=self.qp.status)
         du, e = b_unpack(b, self.qp.x)
         self.remember_plan(k, du, e)
-        plan_u = u_nom + du
+        plan_u = w.u_nom + du
         return ControlStep(
             u=plan_u[0].copy(),
             schedule=np.asarray(sched).copy(),

@@ -273,7 +273,6 @@ class MIQPController(HybridMPC):
         t0 = time.perf_counter()
         c0 = time.thread_time()
         b, cfg = self.builder, self.cfg
-        x_nom, u_nom, om, c = self.window(k)
         incumbents: list[Incumbent] = []
         window = None
         if self.seed is not None:
@@ -288,14 +287,8 @@ class MIQPController(HybridMPC):
                 if np.isfinite(qp.obj) and np.all(sched[self.mode_steps :] == STICK):
                     incumbents.append(Incumbent(sched.copy(), qp.x, qp.y, qp.obj, "fom_seed"))
         if window is None:
-            e0 = self.error(k, x)
-            Ad, Bd, cc = self.linearize(k, e0, x_nom, u_nom, om, c)
-            window = (
-                b.a_data(Ad, Bd),
-                b.dynamics_rhs(Ad[0], e0, cc),
-                *b.mode_bound_tables(u_nom, x_nom[1:, 3], float(x[3])),
-            )
-        Ax, rhs, lo, hi = window
+            window = self.linear_window(k, x)
+        Ax, rhs, lo, hi = window.Ax, window.rhs, window.lo, window.hi
         candidates = []
         if self._last is not None and self._last[0] == k - 1:
             cand = np.append(self._last[1][1:], STICK)
@@ -323,7 +316,7 @@ class MIQPController(HybridMPC):
         if self.seed is not None:  # the seed linearises about the applied plan too
             self.seed.remember_plan(k, du, e)
         self._last = (k, inc.schedule.copy())
-        plan_u = u_nom + du
+        plan_u = window.u_nom + du
         info = {
             "miqp_status": res.status,
             "source": "fom_seed" if inc.source == "fom_seed" else "bnb",
