@@ -1,10 +1,15 @@
 """Ground truth of a simulated contact: slip state and the contact line in S.
 
-Slip state from the brush model's stick/slip masks (fractions of the contact area):
-``NONE`` with no contact; ``STICK`` while under 10 % of the contact slips (rim creep that no
-camera resolves); ``PARTIAL`` (incipient slip) while a stick region of at least 5 % remains;
-``GROSS`` once the stick region is under 5 %, where the shear force has reached mu x the
-normal force (to within the rim's share of the load).
+Slip state from the brush model's stick/slip masks (fractions of the contact area) and the
+contact's tangent stiffness (see :mod:`tacdex.sim.shear`): ``NONE`` with no contact;
+``STICK`` while under 10 % of the contact slips (rim creep that no camera resolves);
+``PARTIAL`` (incipient slip) while a stick region of at least 5 % remains and the load still
+rises with the motion; ``GROSS`` once the stick region is under 5 %, where the shear force
+has reached mu x the normal force (to within the rim's share of the load), or once the
+object slides on: the tangent stiffness has fallen under 10 % of its full-stick value,
+so further motion no longer raises the load. The second case is a sliding edge or sphere,
+whose leading edge keeps sticking to fresh gel as the contact sweeps over it (the load is
+saturated there, below mu N).
 
 Contact line from the object's geometry, not from the image: a box's lowest edge or a
 cylinder's lowest generator, projected on the gel plane; NaN unless the contact region is
@@ -22,17 +27,21 @@ from tacdex.sim.shapes import Box, Cylinder, Shape
 
 PARTIAL_SLIP_FRACTION = 0.10
 GROSS_STICK_FRACTION = 0.05
+SLIDING_STIFFNESS_RATIO = 0.10
 LINE_ASPECT = 3.0
 
 
-def slip_state(n_contact: int, n_slip: int) -> SlipState:
-    """Slip state from the number of contact pixels and of slipping ones."""
+def slip_state(n_contact: int, n_slip: int, stiffness_ratio: float = math.nan) -> SlipState:
+    """Slip state from the number of contact pixels, of slipping ones, and the contact's
+    tangent stiffness ratio (NaN: not measured, e.g. no tangential motion)."""
     if n_contact == 0:
         return SlipState.NONE
     slip = n_slip / n_contact
     if 1.0 - slip < GROSS_STICK_FRACTION:
         return SlipState.GROSS
     if slip >= PARTIAL_SLIP_FRACTION:
+        if stiffness_ratio < SLIDING_STIFFNESS_RATIO:  # False for NaN
+            return SlipState.GROSS
         return SlipState.PARTIAL
     return SlipState.STICK
 

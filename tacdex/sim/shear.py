@@ -9,11 +9,19 @@ elastic field has already carried it; a point leaving the contact relaxes (u = 0
 pressure rim points slip first, so partial slip grows from the edge inward until gross
 slip, when the total shear force reaches mu x the normal force.
 
+Each update also measures the contact's tangent stiffness: the work the change of the
+generalised shear load (f_x, f_y, m_z) does on the object's rigid tangential motion since
+the last update, over the work it would do if every contact point stuck (k_t sum |delta|^2).
+It is 1 while the contact sticks, falls as partial slip grows (Mindlin), and is ~0 once
+further motion no longer raises the load: gross slip, also where a sliding object keeps
+re-sticking fresh gel at its leading edge (the load is then saturated below mu N).
+
 The memory is kept per image pixel and updated only at the pixels in contact.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -28,11 +36,21 @@ class ShearResult:
         u_m: N x 2 tangential surface displacement (m) of the contact pixels.
         slip: N bool, contact pixels that slipped at this update.
         force_n: (f_x, f_y) total shear force the object applies to the gel (N), in S.
+        stiffness_ratio: the contact's tangent stiffness over its full-stick value for this
+            update's motion (1 stick, ~0 sliding); NaN without a previous contact or without
+            tangential motion (rms rigid displacement of the contact under
+            :data:`MIN_MOTION_M`).
     """
 
     u_m: np.ndarray
     slip: np.ndarray
     force_n: np.ndarray
+    stiffness_ratio: float = float("nan")
+
+
+#: Least rms rigid tangential displacement (m) of the contact points between updates for
+#: which the tangent stiffness is measured.
+MIN_MOTION_M = 1e-6
 
 
 class ShearMemory:
@@ -73,6 +91,8 @@ class ShearMemory:
         self._idx = np.zeros(0, dtype=np.int64)
         self._ux = np.zeros(0, dtype=np.float32)
         self._uy = np.zeros(0, dtype=np.float32)
+        # Generalised shear load (f_x, f_y, m_z about S's origin) at the last update (N, N m).
+        self._load = np.zeros(3)
 
     def update(
         self,
@@ -96,6 +116,7 @@ class ShearMemory:
                 those are looked up.
         """
         idx = np.asarray(idx, dtype=np.int64)
+        touching = len(self._idx) > 0
         x = self._x[idx]
         y = self._y[idx]
         if len(self._idx):
@@ -147,5 +168,34 @@ class ShearMemory:
         self._pos[idx] = np.arange(len(idx), dtype=np.int32)
         self._idx, self._ux, self._uy = idx, nx, ny
         k = self.k_t * self.pixel_area
-        force = np.array([nx.sum(dtype=np.float64), ny.sum(dtype=np.float64)]) * k
-        return ShearResult(u_m=out, slip=slip, force_n=force)
+        load = k * np.array(
+            [
+                nx.sum(dtype=np.float64),
+                ny.sum(dtype=np.float64),
+                float(np.dot(x, ny)) - float(np.dot(y, nx)),
+            ]
+        )
+        ratio = float("nan")
+        if touching and len(idx):
+            ratio = self._stiffness_ratio(load - self._load, delta_SO, x, y, k)
+        self._load = load
+        return ShearResult(u_m=out, slip=slip, force_n=load[:2], stiffness_ratio=ratio)
+
+    @staticmethod
+    def _stiffness_ratio(
+        d_load: np.ndarray, delta_SO: np.ndarray, x: np.ndarray, y: np.ndarray, k: float
+    ) -> float:
+        """Work of the load change ``d_load`` on the rigid motion ``delta_SO`` over the
+        work of the full-stick load change (k per point) on it, NaN without motion."""
+        t = delta_SO[:2, 3]
+        theta = math.atan2(delta_SO[1, 0], delta_SO[0, 0])
+        # Rigid increment at each point (small rotation): t + theta z x (x, y).
+        sx = float(x.sum(dtype=np.float64))
+        sy = float(y.sum(dtype=np.float64))
+        sr2 = float(np.dot(x, x)) + float(np.dot(y, y))
+        n = len(x)
+        tx, ty = float(t[0]), float(t[1])
+        sq = n * (tx * tx + ty * ty) + 2.0 * theta * (tx * -sy + ty * sx) + theta * theta * sr2
+        if sq <= n * MIN_MOTION_M**2:
+            return float("nan")
+        return float(d_load[0] * tx + d_load[1] * ty + d_load[2] * theta) / (k * sq)
