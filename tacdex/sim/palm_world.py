@@ -215,7 +215,7 @@ class PalmWorld:
         )
         self.palms: list[_Palm] = []
         for j in range(2):
-            model = GelSlimModel(cfg.sensor, cfg.options, seed=cfg.seed * 2 + j)
+            model = GelSlimModel(cfg.sensor, cfg.options, seed=cfg.seed * 2 + j, saturate=True)
             X_park = self.park_pose(j)
             body = create_palm(c, model, X_park, mass=cfg.palm_mass_kg)
             pb.changeDynamics(

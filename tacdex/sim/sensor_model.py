@@ -48,8 +48,6 @@ class Region(NamedTuple):
 #: when they cover less than this fraction of the bounding box.
 _STRIP_PX = 30
 _MAX_STRIPS = 12
-_BLOCK_BITS = 3
-_BLOCK = 1 << _BLOCK_BITS
 _BAND_GAIN = 0.85
 _GROW = np.array([[-1.5, -1.5], [-1.5, 1.5], [1.5, -1.5], [1.5, 1.5]])
 
@@ -85,15 +83,25 @@ class GelSlimModel:
         config: the sensor (default GelSlim 3.0).
         options: seeded image randomisation (default: clean images).
         seed: seed of every random choice (lighting variation, noise); same seed, same bytes.
+        saturate: what an object pushed through the whole gel does. False: the render
+            raises :class:`~tacdex.errors.SimulationError` (a kinematic scene asked for the
+            impossible). True: the gel bottoms out against its rigid backing, so the
+            indentation saturates at the gel thickness and frames keep coming (dynamic
+            scenes, where a soft-contact engine may let a hard push overshoot the gel).
 
     The model is stateful only through its shear memory: call :meth:`render` once per
     camera frame, in time order, and :meth:`reset` between independent episodes.
     """
 
     def __init__(
-        self, config: SensorConfig | None = None, options: ImageOptions | None = None, seed: int = 0
+        self,
+        config: SensorConfig | None = None,
+        options: ImageOptions | None = None,
+        seed: int = 0,
+        saturate: bool = False,
     ) -> None:
         self.config = config or gelslim3()
+        self.saturate = bool(saturate)
         self.options = options or ImageOptions()
         cfg = self.config
         H, W = cfg.shape
@@ -174,41 +182,35 @@ class GelSlimModel:
 
     def _band(self, shape: tuple[int, int], rows: np.ndarray, cols: np.ndarray) -> list[Roi]:
         """Rectangles in a ROI of ``shape`` that cover every pixel within the kernel's reach
-        of the penetrated pixels (``rows``, ``cols``): a diagonal contact's band rather than
-        its whole bounding box.
+        of the penetrated pixels (``rows`` ascending, ``cols``): a diagonal contact's band
+        rather than its whole bounding box.
 
         Beyond the reach the gel is at rest (flat shading, markers in place), as it is
         outside the ROI. The cover is a stack of full-height row strips, each as wide as
-        it needs (image filters pay per row, so rows are kept long); pixels are looked at
-        in blocks of ``_BLOCK`` px, which only widens the cover.
+        it needs: from the leftmost to the rightmost penetrated pixel within reach of the
+        strip's rows, plus the reach (image filters pay per row, so rows are kept long).
         """
         h, w = shape
         full = [(slice(0, h), slice(0, w))]
         n = min(_MAX_STRIPS, round(h / _STRIP_PX))
-        if n < 2:
+        if n < 2 or len(rows) == 0:
             return full
-        B = _BLOCK
-        nb = -(-h // B)
-        # Occupied blocks, indexed (column block, row block).
-        occupied = np.zeros((-(-w // B), nb), bool)
-        occupied.reshape(-1)[(cols >> _BLOCK_BITS) * nb + (rows >> _BLOCK_BITS)] = True
         r = self._reach
-        cuts = [round(k * h / n) for k in range(n + 1)]
-        # Row blocks within reach of each strip.
-        lo = [max((a - r) // B, 0) for a in cuts[:-1]]
-        hi = [min(-(-(b + r) // B), nb) for b in cuts[1:]]
-        csum = np.zeros((occupied.shape[0], nb + 1), np.int32)
-        np.cumsum(occupied, axis=1, out=csum[:, 1:])
-        hit = csum[:, hi] > csum[:, lo]  # (column blocks, strips)
-        first = hit.argmax(axis=0).tolist()
-        last = (hit.shape[0] - 1 - hit[::-1].argmax(axis=0)).tolist()
+        cuts = np.rint(np.arange(n + 1) * (h / n)).astype(np.intp)
+        # Pixels within reach of strip k: rows in [cut_k - r, cut_k+1 + r), an index range
+        # of the sorted rows; its column extremes by one reduceat over (start, stop) pairs.
+        at = np.searchsorted(rows, np.stack([cuts[:-1] - r, cuts[1:] + r], 1).ravel())
+        pad = np.append(cols, 0)  # reduceat needs every index < len; the pad is never used
+        cmin = np.minimum.reduceat(pad, at)[::2].tolist()
+        cmax = np.maximum.reduceat(pad, at)[::2].tolist()
+        at = at.tolist()
+        cuts = cuts.tolist()
         rects, area = [], 0
         for k in range(n):
-            if not hit[first[k], k]:
-                continue
+            if at[2 * k + 1] <= at[2 * k]:
+                continue  # nothing penetrated within reach of these rows
             a, b = cuts[k], cuts[k + 1]
-            c0 = max(first[k] * B - r, 0)
-            c1 = min((last[k] + 1) * B + r, w)
+            c0, c1 = max(cmin[k] - r, 0), min(cmax[k] + r + 1, w)
             rects.append((slice(a, b), slice(c0, c1)))
             area += (b - a) * (c1 - c0)
         return rects if area < _BAND_GAIN * h * w else full
@@ -277,6 +279,9 @@ class GelSlimModel:
         r, c, d = cr[hit] - rs.start, cc[hit] - cs.start, -z[hit]
         peak_mm = float(d.max()) * 1e3 if len(d) else 0.0
         if peak_mm >= self.config.gel_thickness_mm:
+            if self.saturate:  # bottomed out: the backing stops the indentation
+                np.minimum(d, np.float32(self.config.gel_thickness_mm * 1e-3), out=d)
+                return r, c, d
             raise SimulationError(
                 f"object penetrates {peak_mm:.3f} mm, through the "
                 f"{self.config.gel_thickness_mm} mm gel"
@@ -350,7 +355,8 @@ class GelSlimModel:
                 resolves it; the pressure field keeps its shape and is scaled to that total.
                 None: the gel's own stiffness sets it (k_n x penetration).
 
-        Raises :class:`~tacdex.errors.SimulationError` if the object reaches the gel's backing.
+        Raises :class:`~tacdex.errors.SimulationError` if the object reaches the gel's backing
+        (unless the model was built with ``saturate=True``).
         """
         X_SO = np.asarray(X_SO, dtype=np.float64)
         if X_SO.shape != (4, 4) or not np.isfinite(X_SO).all():
@@ -373,6 +379,7 @@ class GelSlimModel:
         noise = self.effects.draw_noise()
         rgb = self._clean_ref.copy() if noise is None else cv2.add(self._clean_ref, noise[0])
         normal_force, shear_force, n_contact, n_slip = 0.0, np.zeros(2), 0, 0
+        stiffness = math.nan
         line = None
         if work is not None:
             rs, cs = work
@@ -430,6 +437,7 @@ class GelSlimModel:
             normal_force = float(p.sum(dtype=np.float64)) * self.m_per_px**2
             shear_force = sh.force_n
             n_contact, n_slip = len(idx), int(np.count_nonzero(sh.slip))
+            stiffness = sh.stiffness_ratio
             if n_contact:
                 line = contact_line(shape, X_SO, rows, cols, self.m_per_px)
         return TactileFrame(
@@ -442,7 +450,7 @@ class GelSlimModel:
             depth_mm=depth_mm,
             contact_mask=contact_mask,
             stick_mask=stick_mask,
-            slip_state=int(slip_state(n_contact, n_slip)),
+            slip_state=int(slip_state(n_contact, n_slip, stiffness)),
             contact_line=np.full(3, np.nan) if line is None else line,
             normal_force_n=normal_force,
             tangential_force_n=shear_force,

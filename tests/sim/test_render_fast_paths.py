@@ -44,6 +44,8 @@ def test_band_covers_every_pixel_within_reach():
         pts = a + t[:, None] * (b - a) + rng.normal(0, 2, (400, 2))
         rows = np.clip(pts[:, 0].astype(np.intp), 0, h - 1)
         cols = np.clip(pts[:, 1].astype(np.intp), 0, w - 1)
+        order = np.argsort(rows, kind="stable")  # the renderer's pixels come row by row
+        rows, cols = rows[order], cols[order]
         covered = np.zeros((h, w), bool)
         for sr, sc in model._band((h, w), rows, cols):
             covered[sr, sc] = True
