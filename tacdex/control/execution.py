@@ -74,10 +74,10 @@ RETOUCH_WAIT_FRAMES = 3
 #: upper edge of the side faces, which leaves the box's yaw and its position along the faces
 #: unobserved (a yawed face also touches a flat palm along one side only, so the squeeze
 #: holds with a fraction of the planned force); a pusher's view shows no box edge at all,
-#: and a pusher cannot correct the box sideways, so a push is re-planned from the probe.
-#: The pivot's palms keep the plan's rotation about the table edge, which a probe-based
-#: shift of the plan did not help (measured: no gain in success).
-PROBED = ("grasp", "push")
+#: and a pusher cannot correct the box sideways, so a push is re-planned from the probe; a
+#: pivot is re-planned from the probe once its palms touch (:func:`replanned_pivot`): it
+#: turns the box found about its own edge and slides and turns that edge onto the goal.
+PROBED = ("grasp", "push", "pivot")
 #: The probing touch: a short press, no object-state correction (the box must not move).
 PROBE_CONFIG = {"localise": False, "correction_gain": 1e-3, "release_s": 0.1, "settle_s": 0.05}
 #: Hard cap on control ticks of one execution.
@@ -100,6 +100,8 @@ class ExecutionConfig:
             execution is not a success (a preview, e.g. a short demo).
         localise: before a grasp or a push, locate the box by touch (see
             :func:`probe_task`); in ``oracle`` mode the true pose and size are used instead.
+        replan_pivot: once a pivot's palms have touched the box, re-plan it for the box
+            they found (:func:`replanned_pivot`); False: the nominal plan.
     """
 
     feedback: str = "tactile"
@@ -114,6 +116,7 @@ class ExecutionConfig:
     max_lost_frames: int = 45
     max_frames: int = 0
     localise: bool = True
+    replan_pivot: bool = True
 
     def __post_init__(self) -> None:
         if self.feedback not in FEEDBACK_MODES:
@@ -207,6 +210,60 @@ def replanned_push(task: Task, X_WO: np.ndarray, size_m: tuple[float, ...]) -> T
         float(X_WO[0, 3]), float(X_WO[1, 3]), math.atan2(m[1, 0], m[0, 0]), task.start.face
     )
     return Task("push", box, start, task.goal, push_plan(box, start, task.goal))
+
+
+def replanned_pivot(
+    task: Task,
+    surface: list[float],
+    X_palms: list[np.ndarray],
+    located: tuple[np.ndarray, tuple[float, ...]] | None = None,
+) -> Task:
+    """The pivot re-planned for the box the palms touched, landing on the goal.
+
+    ``surface[j]`` is how far past its planned surface palm ``j`` found the box (m) and
+    ``X_palms[j]`` its pose there (4 x 4). The box is where the probing touch ``located``
+    it (pose X_WO and size) when given; otherwise the top palm's touch gives its scale
+    (:func:`touch_scale`) and the rear palm's its position along the tipping direction.
+    The box then turns about its own bottom edge, which slides and turns on the table so
+    that the box lands on the goal (a box of another size or pose lands elsewhere), and
+    the palms ride it rigidly from where they touch it.
+    """
+    from tacdex.control.placements import Box, face_rotation
+    from tacdex.control.primitives.pivot import PIVOT_DIRECTIONS, pivot_direction, pivot_plan
+    from tacdex.control.primitives.trajectory import PoseTrajectory, PrimitivePlan
+
+    box0, start0 = task.box, task.start
+    objs = task.plan.object.matrices()
+    moved = objs[-1, :2, 3] - objs[0, :2, 3]
+    direction = max(PIVOT_DIRECTIONS, key=lambda k: float(pivot_direction(start0, k)[:2] @ moved))
+    if located is not None:
+        X_WO, size = located
+        box = Box(tuple(float(v) for v in size), box0.mass_kg)
+        m = X_WO[:3, :3] @ face_rotation(start0.face).T
+        yaw = math.atan2(m[1, 0], m[0, 0])
+        start = PlanarPose(float(X_WO[0, 3]), float(X_WO[1, 3]), yaw, start0.face)
+    else:
+        d = pivot_direction(start0, direction)
+        scale = touch_scale(task, surface)
+        box = Box(tuple(v * scale for v in box0.size_m), box0.mass_kg)
+        depth0 = float(np.abs(start0.rotation().T @ d) @ np.asarray(box0.size_m))
+        rear = start0.position(box0) + (surface[0] - 0.5 * depth0) * d
+        centre = rear + 0.5 * scale * depth0 * d
+        start = PlanarPose(float(centre[0]), float(centre[1]), start0.yaw_rad, start0.face)
+    plan = pivot_plan(box, start, direction, goal=task.goal)
+    objs = plan.object.matrices()
+    inv0 = invert(objs[0])
+    palms = []
+    for X_palm in X_palms:
+        M = objs @ (inv0 @ X_palm)
+        palms.append(PoseTrajectory.from_matrices(M[:, :3, 3], M[:, :3, :3]))
+    return Task(
+        "pivot",
+        box,
+        start,
+        task.goal,
+        PrimitivePlan("pivot", plan.object, tuple(palms), plan.phase),
+    )
 
 
 def execute(
@@ -354,6 +411,21 @@ def execute(
                     else:
                         state, t_state = "press", tf
                 elif all(found) and pending is None:
+                    if task.primitive == "pivot" and config.replan_pivot:
+                        # turn the box that was touched, about its own edge, onto the goal
+                        X_now = []
+                        for j in range(n):
+                            X = E @ tl.palm(j, 0.0) @ shifts[j]
+                            X[:3, 3] += surface[j] * X[:3, 2]
+                            X_now.append(X)
+                        task = replanned_pivot(task, surface, X_now, located)
+                        tl = Timeline(
+                            slice_plan(task.plan, contact_span(task.plan)),
+                            config.speed_m_s,
+                            config.turn_rate_rad_s,
+                        )
+                        shifts, surface, E = [np.eye(4)] * n, [0.0] * n, np.eye(4)
+                        counts["replan"] += 1
                     state, t_state = "press", tf
                 if aborted:
                     state, t_state = "release", tf

@@ -130,3 +130,35 @@ def test_push_is_replanned_from_the_box_found_by_touch():
     palm0 = new.plan.palms[0].matrices()[0]
     rear = np.linalg.inv(obj[0]) @ palm0
     np.testing.assert_allclose(rear[0, 3], -size[0] / 2, atol=1e-9)
+
+
+def test_pivot_is_replanned_for_the_box_touched_and_lands_on_the_goal():
+    from tacdex.control.execution import replanned_pivot, touch_scale
+
+    task = default_task("pivot")
+    plan0 = task.plan
+    X_palms = [p.matrices()[0] for p in plan0.palms]
+    # found by a probe: another size and pose; the palms ride it from where they are
+    found = PlanarPose(task.start.x_m + 0.003, task.start.y_m - 0.002, math.radians(3.0), 0)
+    size = tuple(v * 0.85 for v in BOX.size_m)
+    new = replanned_pivot(task, [0.0, 0.0], X_palms, (found.matrix(Box(size)), size))
+    obj = new.plan.object.matrices()
+    assert new.box.size_m == size and new.goal == task.goal
+    np.testing.assert_allclose(obj[0], found.matrix(new.box), atol=1e-9)
+    np.testing.assert_allclose(obj[-1], task.goal.matrix(new.box), atol=1e-9)
+    for j in range(2):  # palms start where they are and stay fixed on the box
+        P = new.plan.palms[j].matrices()
+        np.testing.assert_allclose(P[0], X_palms[j], atol=1e-9)
+        rel = np.linalg.inv(obj) @ P
+        np.testing.assert_allclose(rel, np.repeat(rel[:1], len(rel), 0), atol=1e-9)
+    # without a probe: the top palm's touch sizes the box, the rear palm's places it
+    surface = [0.004, 0.006]  # both found the box further in than planned: it is smaller
+    new = replanned_pivot(task, surface, X_palms)
+    s = touch_scale(task, surface)
+    np.testing.assert_allclose(new.box.size_m, [v * s for v in BOX.size_m], rtol=1e-12)
+    rear = new.plan.object.matrices()[0] @ np.array([-new.box.size_m[0] / 2, 0, 0, 1])
+    planned_rear = plan0.object.matrices()[0] @ np.array([-BOX.size_m[0] / 2, 0, 0, 1])
+    np.testing.assert_allclose(rear[:2] - planned_rear[:2], [surface[0], 0.0], atol=1e-9)
+    np.testing.assert_allclose(
+        new.plan.object.matrices()[-1][:2, 3], [task.goal.x_m, task.goal.y_m], atol=1e-9
+    )

@@ -191,3 +191,28 @@ def test_faces_names_and_ids() -> None:
         PlanarPose(0.0, 0.0, 0.0, "top")
     with pytest.raises(ConfigError):
         Box((0.09, 0.0, 0.05))
+
+
+@pytest.mark.parametrize("direction", ["+x", "-y"])
+def test_pivot_onto_a_goal_slides_and_turns_the_edge_there(direction: str) -> None:
+    """With a goal, the box still turns about its bottom edge (which stays on the table
+    and keeps its length), starts at the start and ends exactly on the goal."""
+    start = PlanarPose(0.05, 0.02, 0.4, 0)
+    land = pivot_result(BOX, start, direction)
+    goal = PlanarPose(land.x_m + 0.008, land.y_m - 0.005, land.yaw_rad + 0.06, land.face)
+    plan = pivot_plan(BOX, start, direction, goal=goal)
+    X = plan.object.matrices()
+    np.testing.assert_allclose(X[0], start.matrix(BOX), atol=1e-9)
+    np.testing.assert_allclose(X[-1], goal.matrix(BOX), atol=1e-9)
+    verts = np.array([_vertices(BOX, m) for m in X])
+    assert verts[:, :, 2].min() >= -1e-9  # never through the table
+    on_edge = np.flatnonzero(np.all(np.abs(verts[:, :, 2]) < 1e-9, axis=0))
+    assert len(on_edge) == 2  # the same edge touches the table all along
+    length = np.linalg.norm(verts[:, on_edge[0]] - verts[:, on_edge[1]], axis=1)
+    np.testing.assert_allclose(length, length[0], atol=1e-12)
+    # the edge moves steadily: equal steps from the start to the goal's edge
+    mid = verts[:, on_edge].mean(axis=1)
+    steps = np.linalg.norm(np.diff(mid, axis=0), axis=1)
+    np.testing.assert_allclose(steps, steps.mean(), rtol=1e-6)
+    with pytest.raises(ConfigError, match="goal"):
+        pivot_plan(BOX, start, direction, goal=start)  # not on the face it lands on

@@ -58,13 +58,32 @@ def pivot_result(box: Box, start: PlanarPose, direction: str) -> PlanarPose:
 
 
 def pivot_plan(
-    box: Box, start: PlanarPose, direction: str, angle_step_rad: float = ANGLE_STEP_RAD
+    box: Box,
+    start: PlanarPose,
+    direction: str,
+    angle_step_rad: float = ANGLE_STEP_RAD,
+    goal: PlanarPose | None = None,
 ) -> PrimitivePlan:
-    """Pivot the box at ``start`` by 90 deg towards ``direction`` about its bottom edge."""
+    """Pivot the box at ``start`` by 90 deg towards ``direction`` about its bottom edge.
+
+    ``goal`` (optional, on the face the pivot lands on): the edge also slides on the table
+    and turns about the vertical, in proportion to the angle turned, so the box lands on
+    ``goal`` rather than where a pure pivot puts it (:func:`pivot_result`): the palms drag
+    it and the table contact slips.
+    """
     if not (math.isfinite(angle_step_rad) and 0 < angle_step_rad <= math.pi / 4):
         raise ConfigError("angle_step_rad", angle_step_rad, "(0, pi/4] rad")
     d, axis, pivot, depth, h = _geometry(box, start, direction)
     c0, r0 = start.position(box), start.rotation()
+    shift, turn = np.zeros(3), 0.0
+    if goal is not None:
+        land = pivot_result(box, start, direction)
+        if goal.face != land.face:
+            raise ConfigError("goal", goal, f"a pose on face {land.face}, where the pivot lands")
+        turn = (goal.yaw_rad - land.yaw_rad + math.pi) % (2 * math.pi) - math.pi
+        centre = land.position(box)
+        shift = goal.position(box) - pivot - rot_z(turn) @ (centre - pivot)
+        shift[2] = 0.0
     palms0 = [
         (c0 - 0.5 * depth * d + 0.25 * h * _UP, frame_from_z(d, _UP)),
         (c0 + 0.25 * depth * d + 0.5 * h * _UP, frame_from_z(-_UP, d)),
@@ -75,11 +94,13 @@ def pivot_plan(
     palm_p: list[list[np.ndarray]] = [[], []]
     palm_r: list[list[np.ndarray]] = [[], []]
     for a in angles:
-        rot = axis_angle(axis, float(a))
-        obj_p.append(pivot + rot @ (c0 - pivot))
+        f = float(a) / (math.pi / 2)
+        rot = rot_z(f * turn) @ axis_angle(axis, float(a))
+        edge = pivot + f * shift
+        obj_p.append(edge + rot @ (c0 - pivot))
         obj_r.append(rot @ r0)
         for j, (p, r) in enumerate(palms0):
-            palm_p[j].append(pivot + rot @ (p - pivot))
+            palm_p[j].append(edge + rot @ (p - pivot))
             palm_r[j].append(rot @ r)
     obj = PoseTrajectory.from_matrices(np.array(obj_p), np.array(obj_r))
     palms = tuple(
