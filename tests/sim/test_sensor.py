@@ -175,6 +175,22 @@ def test_press_deeper_than_gel_is_refused():
         model.render(Sphere(0.01), pose(None, (0, 0, 0.01 - 3.2e-3)))
 
 
+def test_a_saturating_gel_bottoms_out_at_its_thickness():
+    """``saturate=True``: an object pushed through the gel meets the rigid backing; the
+    indentation is capped at the gel thickness there and the frame still renders."""
+    sphere, thick = Sphere(0.01), gelslim3().gel_thickness_mm
+    deep = GelSlimModel(saturate=True).render(sphere, pose(None, (0, 0, 0.01 - 3.4e-3)))
+    assert deep.depth_mm.max() == pytest.approx(thick, abs=1e-5)
+    flat = deep.depth_mm >= thick - 1e-5
+    # the capped region is the sphere's cap below the backing: radius sqrt(2 R e - e^2)
+    e = 0.4e-3
+    r_px = math.sqrt(2 * 0.01 * e - e * e) / gelslim3().m_per_px
+    assert flat.sum() == pytest.approx(math.pi * r_px**2, rel=0.1)
+    shallow = GelSlimModel(saturate=True).render(sphere, pose(None, (0, 0, 0.01 - 1e-3)))
+    plain = GelSlimModel().render(sphere, pose(None, (0, 0, 0.01 - 1e-3)))
+    np.testing.assert_array_equal(shallow.depth_mm, plain.depth_mm)  # no effect above it
+
+
 def test_nan_pose_and_bad_config_are_refused():
     with pytest.raises(ConfigError, match="X_SO"):
         GelSlimModel().render(Sphere(0.01), np.full((4, 4), np.nan))
