@@ -20,11 +20,12 @@ Box = tuple[int, int, int, int]
 def gaussian(img: np.ndarray, sigma_px: float, support: Box | None = None) -> np.ndarray:
     """Gaussian blur with replicated borders (``sigma_px`` in pixels), float32 in and out.
 
-    Wide kernels run two pyramid levels down (each ``pyrDown`` is itself a Gaussian of
-    variance 1 in its input's pixels), finish the blur there and come back up the pyramid:
-    within a few percent of the peak for the smooth fields blurred here, and 5-10x faster.
-    ``support`` = (row0, row1, col0, col1), half-open: a box outside which ``img`` is zero
-    (the first pyramid steps then skip the zeros; the same result to float32 rounding).
+    Wide kernels run one or two pyramid levels down (each ``pyrDown`` is itself a Gaussian
+    of variance 1 in its input's pixels), finish the blur there and come back up the
+    pyramid: within a few percent of the peak for the smooth fields blurred here, and
+    5-10x faster. ``support`` = (row0, row1, col0, col1), half-open: a box outside which
+    ``img`` is zero (the first pyramid steps then skip the zeros; the same result to float32
+    rounding).
     """
     coarse = _coarse_blur(img, sigma_px, support)
     if coarse is None:
@@ -33,46 +34,45 @@ def gaussian(img: np.ndarray, sigma_px: float, support: Box | None = None) -> np
     return _pyramid_up(coarse, img.shape[:2])
 
 
-def _coarse_rest(sigma_px: float, shape: tuple[int, ...]) -> float | None:
-    """Variance (coarse px^2) left for the blur two pyramid levels down, or None."""
-    # pyrDown twice and pyrUp twice each add a variance of 1 + 4 (input pixels^2).
-    rest = sigma_px**2 - 10.0
-    if rest < 16.0 or min(shape[0], shape[1]) < 16:
+def _levels(sigma_px: float, shape: tuple[int, ...]) -> tuple[int, float] | None:
+    """Pyramid levels for a blur of ``sigma_px`` and the variance (full-resolution px^2)
+    left to blur at the coarsest one, or None where the kernel is too narrow.
+
+    The most levels (2 at most) whose leftover blur still spans a coarse pixel: going down
+    and back up ``n`` levels adds a variance of 2 (1 + 4 + ...) input pixels^2.
+    """
+    if min(shape[0], shape[1]) < 16:
         return None
-    return rest
+    for n in (2, 1):
+        rest = sigma_px**2 - 2.0 * sum(4.0**k for k in range(n))
+        if rest >= 4.0**n:
+            return n, rest
+    return None
 
 
 def _coarse_blur(img: np.ndarray, sigma_px: float, support: Box | None = None) -> np.ndarray | None:
-    """The blur of ``img`` two pyramid levels down, or None where the kernel is too narrow.
-
-    ``support``: see :func:`gaussian`.
-    """
-    rest = _coarse_rest(sigma_px, img.shape)
-    if rest is None:
+    """The blur of ``img`` one or two pyramid levels down, or None where the kernel is too
+    narrow. ``support``: see :func:`gaussian`."""
+    plan = _levels(sigma_px, img.shape)
+    if plan is None:
         return None
+    n, rest = plan
     h, w = img.shape[:2]
     window = _window(support, h, w)
     if window is None:
-        b = cv2.BORDER_REPLICATE
-        small = cv2.pyrDown(cv2.pyrDown(img, borderType=b), borderType=b)
+        small = img
+        for _ in range(n):
+            small = cv2.pyrDown(small, borderType=cv2.BORDER_REPLICATE)
     else:
         r0, r1, c0, c1 = window
-        small = _pyramid_down_window(img[r0:r1, c0:c1], window, (h, w))
-    return _finish_blur(small, rest)
+        small = _pyramid_down_window(img[r0:r1, c0:c1], window, (h, w), n)
+    return _finish_blur(small, rest, n)
 
 
-def _coarse_rest(sigma_px: float, shape: tuple[int, ...]) -> float | None:
-    """Variance (px^2) left for the blur two pyramid levels down, or None if too narrow."""
-    # pyrDown twice and pyrUp twice each add a variance of 1 + 4 (input pixels^2).
-    rest = sigma_px**2 - 10.0
-    if rest < 16.0 or min(shape[0], shape[1]) < 16:
-        return None
-    return rest
-
-
-def _finish_blur(small: np.ndarray, rest: float) -> np.ndarray:
-    """The rest of the blur (variance ``rest`` in full-resolution px^2) on the coarse grid."""
-    s = np.sqrt(rest) / 4.0
+def _finish_blur(small: np.ndarray, rest: float, n: int) -> np.ndarray:
+    """The rest of the blur (variance ``rest`` in full-resolution px^2) on the grid ``n``
+    levels down."""
+    s = np.sqrt(rest) / 2**n
     k = int(2 * round(3 * s) + 1)
     return cv2.GaussianBlur(small, (k, k), s, borderType=cv2.BORDER_REPLICATE)
 
@@ -102,23 +102,39 @@ def _window(support: Box | None, h: int, w: int) -> Box | None:
     return r0, r1, c0, c1
 
 
-def _pyramid_down_window(part: np.ndarray, window: Box, shape: tuple[int, int]) -> np.ndarray:
-    """Two ``pyrDown`` steps of an h x w image that is zero outside ``window``, from the
+def _down_shape(h: int, w: int, n: int) -> tuple[int, int]:
+    for _ in range(n):
+        h, w = (h + 1) // 2, (w + 1) // 2
+    return h, w
+
+
+def _pyramid_down_window(
+    part: np.ndarray, window: Box, shape: tuple[int, int], n: int = 2
+) -> np.ndarray:
+    """``n`` ``pyrDown`` steps of an h x w image that is zero outside ``window``, from the
     window's content ``part`` alone."""
-    b = cv2.BORDER_REPLICATE
-    h, w = shape
     r0, _, c0, _ = window
-    down = cv2.pyrDown(cv2.pyrDown(part, borderType=b), borderType=b)
-    h2, w2 = (((h + 1) // 2) + 1) // 2, (((w + 1) // 2) + 1) // 2
-    small = np.zeros((h2, w2, *part.shape[2:]), part.dtype)
-    small[r0 // 4 : r0 // 4 + down.shape[0], c0 // 4 : c0 // 4 + down.shape[1]] = down
+    down = part
+    for _ in range(n):
+        down = cv2.pyrDown(down, borderType=cv2.BORDER_REPLICATE)
+    small = np.zeros((*_down_shape(*shape, n), *part.shape[2:]), part.dtype)
+    f = 2**n
+    small[r0 // f : r0 // f + down.shape[0], c0 // f : c0 // f + down.shape[1]] = down
     return small
 
 
 def _pyramid_up(small: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    h, w = shape
-    mid = cv2.pyrUp(small, dstsize=((w + 1) // 2, (h + 1) // 2))
-    return cv2.pyrUp(mid, dstsize=(w, h))
+    """``pyrUp`` from a coarse grid of the pyramid of an image of ``shape`` (h, w) back up."""
+    sizes = [tuple(shape)]
+    while sizes[-1] != small.shape[:2]:
+        h, w = sizes[-1]
+        if h <= small.shape[0] and w <= small.shape[1]:
+            raise ValueError(f"{small.shape[:2]} is not a pyramid level of {tuple(shape)}")
+        sizes.append(((h + 1) // 2, (w + 1) // 2))
+    out = small
+    for h, w in reversed(sizes[:-1]):
+        out = cv2.pyrUp(out, dstsize=(w, h))
+    return out
 
 
 def kernel_radius_px(sigma_px: float) -> int:
@@ -180,8 +196,8 @@ def spread_points(
     as the blur) and only the two field channels come back up; the mask's pixels keep ``u``.
     """
     h, w = shape
-    rest = _coarse_rest(sigma_px, shape)
-    window = _window(support, h, w) if rest is not None else None
+    plan = _levels(sigma_px, shape)
+    window = _window(support, h, w) if plan is not None else None
     r0, r1, c0, c1 = window if window is not None else (0, h, 0, w)
     if scratch is None:
         buf, o_r, o_c = np.zeros((r1 - r0, c1 - c0, 3), np.float32), -r0, -c0
@@ -196,7 +212,8 @@ def spread_points(
         part = buf[o_r + r0 : o_r + r1, o_c + c0 : o_c + c1]
         if window is not None:
             # Only the window around the mask is filtered (see _window).
-            coarse = _finish_blur(_pyramid_down_window(part, window, shape), rest)
+            n, rest = plan
+            coarse = _finish_blur(_pyramid_down_window(part, window, shape, n), rest, n)
         else:
             coarse = _coarse_blur(part, sigma_px)
             if coarse is None:

@@ -49,6 +49,9 @@ class Region(NamedTuple):
 _STRIP_PX = 30
 _MAX_STRIPS = 12
 _BAND_GAIN = 0.85
+#: A penetrated pixel touches the object where its penetration reaches this fraction of
+#: the blurred skirt (1 - 1e-4: 0.05 um on a 0.5 mm press).
+_TOUCH_TOLERANCE = np.float32(1.0 - 1e-4)
 _GROW = np.array([[-1.5, -1.5], [-1.5, 1.5], [1.5, -1.5], [1.5, 1.5]])
 
 
@@ -397,7 +400,9 @@ class GelSlimModel:
             hit_mm = hit_pen * np.float32(1e3)
             skirt = self._indentation(work, hr, hc, hit_mm, support, depth_mm)
             # In contact: penetrated pixels that reach the deformed surface (see gel.py).
-            touch = hit_mm >= skirt[hr, hc]
+            # Inside a flat face the skirt equals the penetration, so the test allows the
+            # blur's float32 rounding (and the pyramid's 1e-7 relative error) there.
+            touch = hit_mm >= skirt[hr, hc] * _TOUCH_TOLERANCE
             lr, lc = hr[touch], hc[touch]
             rows, cols = lr + rs.start, lc + cs.start
             p = hit_pen[touch] * np.float32(cfg.normal_stiffness_n_per_m3)
