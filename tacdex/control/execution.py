@@ -98,7 +98,7 @@ class ExecutionConfig:
         max_lost_frames: consecutive frames without a usable estimate that abort.
         max_frames: stop after this many sensor frames (0: run to the end); a stopped
             execution is not a success (a preview, e.g. a short demo).
-        localise: before a grasp or a push, locate the box by touch (see
+        localise: before a grasp, a push or a pivot, locate the box by touch (see
             :func:`probe_task`); in ``oracle`` mode the true pose and size are used instead.
         replan_pivot: once a pivot's palms have touched the box, re-plan it for the box
             they found (:func:`replanned_pivot`); False: the nominal plan.
