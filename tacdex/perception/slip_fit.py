@@ -67,14 +67,15 @@ def collect(
 
 
 def fit(
-    x: np.ndarray, y: np.ndarray, lam: float = 1e-3, stay: float = 0.7, stick_belief: float = 0.8
+    x: np.ndarray, y: np.ndarray, lam: float = 1e-4, stay: float = 0.7, stick_belief: float = 0.6
 ) -> SlipModel:
     """Multinomial logistic fit of states ``y`` (1 stick, 2 partial, 3 gross) on features.
 
     ``stay`` and ``stick_belief`` set the forward filter (:class:`SlipModel`). The defaults
-    were chosen on seeds 112-113 with the model fitted on seeds 100-111: per-frame accuracy
-    0.84 with partial slip flagged before gross slip in 21 of 21 events (0.85 and 19 of 21
-    with ``stick_belief`` 0.6).
+    were chosen on seeds 118-125 with the model fitted on seeds 100-117, over lam in
+    {1e-3, 1e-4} x stay and stick_belief in {0.5, ..., 0.9}: per-frame accuracy 0.886 with
+    partial slip flagged before gross slip in 93 % of the 103 events (the previous
+    1e-3 / 0.7 / 0.8: 0.865 and 96 %; the most accurate, stick_belief 0.5: 0.890 and 92 %).
     """
     from scipy.optimize import minimize
 
@@ -119,9 +120,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", default="100-125", help="scenario seeds, e.g. 100-125")
     ap.add_argument("--n", type=int, default=20, help="episodes per seed")
-    ap.add_argument("--lam", type=float, default=1e-3, help="L2 weight")
+    ap.add_argument("--lam", type=float, default=1e-4, help="L2 weight")
     ap.add_argument("--stay", type=float, default=0.7, help="filter: p(keep state)")
-    ap.add_argument("--stick-belief", type=float, default=0.8, help="filter: stick threshold")
+    ap.add_argument("--stick-belief", type=float, default=0.6, help="filter: stick threshold")
     ap.add_argument("--out", default=str(MODEL_PATH))
     args = ap.parse_args(argv)
     x, y, _ = collect(_seeds(args.seeds), args.n)

@@ -255,7 +255,7 @@ class SlipModel:
     weights: np.ndarray
     prior: np.ndarray
     stay: float = 0.7
-    stick_belief: float = 0.8
+    stick_belief: float = 0.6
     features: tuple[str, ...] = FEATURES
 
     def __post_init__(self) -> None:
