@@ -13,7 +13,7 @@ tacdex dataset generate --out "$DATA" --episodes 384 --frames 32 --seed 7001 --w
 python -m tacdex.perception.cnn.cli train contact --data "$DATA" --epochs 16 --patience 4 \
     --frames-per-episode 12 --seed 0 --out "$OUT/contact.pt" --quiet &
 CONTACT=$!
-python -m tacdex.perception.cnn.cli train slip --data "$DATA" --epochs 8 --patience 3 \
+python -m tacdex.perception.cnn.cli train slip --data "$DATA" --epochs 16 --patience 3 \
     --frames-per-episode 32 --seed 0 --out "$OUT/slip.pt" --quiet &
 SLIP=$!
 wait $CONTACT
