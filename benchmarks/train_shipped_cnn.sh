@@ -3,7 +3,7 @@
 # dataset the repo generates. One command:  bash benchmarks/train_shipped_cnn.sh
 # DATA (default data/cnn_train) is resumed if it exists. Runs on CPU and is deterministic
 # (fixed seeds, one torch thread per model); the two models train in parallel, about
-# 8 min on the idle 2-core machine (dataset ~1 min, then contact and slip side by side).
+# 12 min on the 2-core machine (dataset ~1-2 min, then contact and slip side by side).
 set -euo pipefail
 DATA=${DATA:-data/cnn_train}
 OUT=${OUT:-tacdex/perception/cnn/weights}
