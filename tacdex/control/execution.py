@@ -199,16 +199,23 @@ def probe_task(task: Task) -> Task:
     return Task("pull", task.box, start, start, pull_plan(task.box, start, start))
 
 
+def located_start(X_WO: np.ndarray, face: int) -> PlanarPose:
+    """The planar pose on ``face`` of a box found at ``X_WO`` (4 x 4): its centre's (x, y)
+    and its yaw (an estimate need not be exactly level, unlike
+    :meth:`PlanarPose.from_rotation`)."""
+    from tacdex.control.placements import face_rotation
+
+    m = X_WO[:3, :3] @ face_rotation(face).T
+    return PlanarPose(float(X_WO[0, 3]), float(X_WO[1, 3]), math.atan2(m[1, 0], m[0, 0]), face)
+
+
 def replanned_push(task: Task, X_WO: np.ndarray, size_m: tuple[float, ...]) -> Task:
     """The push re-planned from the box found at ``X_WO`` (4 x 4) with extents ``size_m``."""
-    from tacdex.control.placements import Box, face_rotation
+    from tacdex.control.placements import Box
     from tacdex.control.primitives import push_plan
 
-    m = X_WO[:3, :3] @ face_rotation(task.start.face).T
     box = Box(tuple(float(v) for v in size_m), task.box.mass_kg)
-    start = PlanarPose(
-        float(X_WO[0, 3]), float(X_WO[1, 3]), math.atan2(m[1, 0], m[0, 0]), task.start.face
-    )
+    start = located_start(X_WO, task.start.face)
     return Task("push", box, start, task.goal, push_plan(box, start, task.goal))
 
 
@@ -228,7 +235,7 @@ def replanned_pivot(
     that the box lands on the goal (a box of another size or pose lands elsewhere), and
     the palms ride it rigidly from where they touch it.
     """
-    from tacdex.control.placements import Box, face_rotation
+    from tacdex.control.placements import Box
     from tacdex.control.primitives.pivot import PIVOT_DIRECTIONS, pivot_direction, pivot_plan
     from tacdex.control.primitives.trajectory import PoseTrajectory, PrimitivePlan
 
@@ -239,9 +246,7 @@ def replanned_pivot(
     if located is not None:
         X_WO, size = located
         box = Box(tuple(float(v) for v in size), box0.mass_kg)
-        m = X_WO[:3, :3] @ face_rotation(start0.face).T
-        yaw = math.atan2(m[1, 0], m[0, 0])
-        start = PlanarPose(float(X_WO[0, 3]), float(X_WO[1, 3]), yaw, start0.face)
+        start = located_start(X_WO, start0.face)
     else:
         d = pivot_direction(start0, direction)
         scale = touch_scale(task, surface)
@@ -264,6 +269,16 @@ def replanned_pivot(
         task.goal,
         PrimitivePlan("pivot", plan.object, tuple(palms), plan.phase),
     )
+
+
+def palm_target(
+    E: np.ndarray, tl: Timeline, j: int, s: float, shift: np.ndarray, z: float
+) -> np.ndarray:
+    """World pose commanded to palm ``j`` (4 x 4): its plan pose at ``s`` (s) moved by the
+    object-state correction ``E``, its view ``shift`` and ``z`` (m) along its normal."""
+    X = E @ tl.palm(j, s) @ shift
+    X[:3, 3] += z * X[:3, 2]
+    return X
 
 
 def execute(
@@ -413,11 +428,9 @@ def execute(
                 elif all(found) and pending is None:
                     if task.primitive == "pivot" and config.replan_pivot:
                         # turn the box that was touched, about its own edge, onto the goal
-                        X_now = []
-                        for j in range(n):
-                            X = E @ tl.palm(j, 0.0) @ shifts[j]
-                            X[:3, 3] += surface[j] * X[:3, 2]
-                            X_now.append(X)
+                        X_now = [
+                            palm_target(E, tl, j, 0.0, shifts[j], surface[j]) for j in range(n)
+                        ]
                         task = replanned_pivot(task, surface, X_now, located)
                         tl = Timeline(
                             slice_plan(task.plan, contact_span(task.plan)),
@@ -509,9 +522,7 @@ def execute(
                 u = min(max(t - t_state, 0.0) / config.release_s, 1.0)
                 u = u if state == "release" else 1.0
                 z += press[j] * (1 - u) - back * u
-            X = E @ tl.palm(j, s) @ shifts[j]
-            X[:3, 3] += z * X[:3, 2]  # along the palm normal
-            palms[j].command(X)
+            palms[j].command(palm_target(E, tl, j, s, shifts[j], z))
         c0 = time.perf_counter()
         world.step(1)
         clock.s["physics"] += time.perf_counter() - c0

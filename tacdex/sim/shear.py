@@ -116,10 +116,10 @@ class ShearMemory:
                 those are looked up.
         """
         idx = np.asarray(idx, dtype=np.int64)
-        touching = len(self._idx) > 0
+        touching = len(self._idx) > 0  # the last update had a contact
         x = self._x[idx]
         y = self._y[idx]
-        if len(self._idx):
+        if touching:
             at = self._pos[idx]
             was = at >= 0
             ux = self._ux[at]
