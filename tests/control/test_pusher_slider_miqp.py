@@ -104,6 +104,16 @@ def _random_window(model, n, traj, rng):
     return cfg, ref, k, model.state_from_error(e, ref.x[k])
 
 
+def _stepped_fom(rng):
+    """A FOM controller on a 6-step 8-track window, stepped once at a random state: its
+    config, itself, the step and state, and that step's linear window."""
+    model = PusherSliderModel()
+    cfg, ref, k, x = _random_window(model, 6, "eight", rng)
+    fom = FOMController(model, cfg, ref)
+    fom.step(k, x)
+    return cfg, fom, k, x, fom.last_window
+
+
 def _brute_force(ctrl, k, x):
     """Cheapest schedule QP over all 3^N schedules, each solved to 1e-10."""
     b = ctrl.builder
@@ -154,11 +164,7 @@ def test_bnb_agrees_with_scip() -> None:
 
 def test_dual_bound_is_valid_for_any_multipliers() -> None:
     rng = np.random.default_rng(5)
-    model = PusherSliderModel()
-    cfg, ref, k, x = _random_window(model, 6, "eight", rng)
-    fom = FOMController(model, cfg, ref)
-    fom.step(k, x)
-    w = fom.last_window
+    cfg, fom, k, x, w = _stepped_fom(rng)
     Ax, rhs, lo, hi = w.Ax, w.rhs, w.lo, w.hi
     b = fom.builder
     bnb = ModeBranchAndBound(b, osqp_settings(cfg))
@@ -222,11 +228,7 @@ def test_miqp_config_fields_are_validated() -> None:
 def test_bnb_groups_search_blocked_schedules() -> None:
     """Steps tied into groups share a mode: the optimum over those 3^groups schedules."""
     rng = np.random.default_rng(4)
-    model = PusherSliderModel()
-    cfg, ref, k, x = _random_window(model, 6, "eight", rng)
-    fom = FOMController(model, cfg, ref)
-    fom.step(k, x)
-    w = fom.last_window
+    cfg, fom, k, x, w = _stepped_fom(rng)
     Ax, rhs, lo, hi = w.Ax, w.rhs, w.lo, w.hi
     b = fom.builder
     groups = np.array([0, 1, 1, 2, 2, -1])
