@@ -1,10 +1,13 @@
 """Slip state from the marker displacement field: none / stick / partial / gross.
 
 By default (``SlipConfig.method = "learned"``) the evidence of the tests below, and of the
-growth test, is combined by a classifier fitted on simulated episodes and filtered
-causally over the frames (:mod:`~tacdex.perception.slip_learned`, fitted by
-:mod:`~tacdex.perception.slip_fit`); on held-out simulated seeds it is right on ~0.85 of
-the frames against ~0.75 for the hand-set thresholds, which ``method = "rules"`` keeps.
+growth test, is read frame by frame by a small recurrent classifier fitted on simulated
+episodes (:mod:`~tacdex.perception.slip_sequence`, a GRU over the features of
+:mod:`~tacdex.perception.slip_learned`, fitted by :mod:`~tacdex.perception.slip_fit`); on
+the held-out seeds 0-2 of ``tacdex eval`` it is right on 0.91-0.94 of the frames, against
+0.87-0.90 for the per-frame logistic model with its forward filter (still loadable as a
+:class:`~tacdex.perception.slip_learned.SlipModel`) and ~0.75 for the hand-set thresholds,
+which ``method = "rules"`` keeps.
 
 The rule-based tests, over a short window of frames (DESIGN.md §4):
 
@@ -54,18 +57,25 @@ from tacdex.perception.slip_learned import (
 )
 from tacdex.perception.slip_rigid import entering_fraction, fit_rigid_2d, robust_rigid
 from tacdex.perception.slip_rigid import rot as rot_matrix
+from tacdex.perception.slip_sequence import GRU_MODEL_PATH, SlipGRU, SlipGRUFilter
 from tacdex.sim.frame import SlipState
 
 __all__ = ["SlipConfig", "SlipDetector", "SlipEstimate", "default_model", "fit_rigid_2d"]
 
-_MODEL: SlipModel | None = None
+#: a fitted slip classifier: the recurrent one or the logistic one with its forward filter
+SlipClassifier = SlipGRU | SlipModel
+_MODEL: SlipClassifier | None = None
 
 
-def default_model() -> SlipModel | None:
-    """The shipped slip classifier (loaded once), or None when its file is missing."""
+def default_model() -> SlipClassifier | None:
+    """The shipped slip classifier (loaded once): the recurrent :class:`SlipGRU`, else the
+    logistic :class:`SlipModel`, or None when neither file is there."""
     global _MODEL
-    if _MODEL is None and MODEL_PATH.is_file():
-        _MODEL = SlipModel.load(MODEL_PATH)
+    if _MODEL is None:
+        if GRU_MODEL_PATH.is_file():
+            _MODEL = SlipGRU.load(GRU_MODEL_PATH)
+        elif MODEL_PATH.is_file():
+            _MODEL = SlipModel.load(MODEL_PATH)
     return _MODEL
 
 
@@ -239,7 +249,9 @@ class _Snapshot:
 class SlipDetector:
     """Per-frame slip state for a sequence (keeps ``window`` frames of history)."""
 
-    def __init__(self, config: SlipConfig | None = None, model: SlipModel | None = None) -> None:
+    def __init__(
+        self, config: SlipConfig | None = None, model: SlipClassifier | None = None
+    ) -> None:
         self.config = config or SlipConfig()
         self._hist: deque[_Snapshot] = deque(maxlen=self.config.max_window + 1)
         self._last = SlipState.NONE
@@ -248,7 +260,7 @@ class SlipDetector:
         self._count = 0
         if self.config.method == "learned":
             model = model or default_model()
-        self._filter = SlipFilter(model) if model is not None else None
+        self._filter = model.filter() if model is not None else None
         self._contact_start: list[np.ndarray] = []
         self._moving = 0
         self._prev_follow: float | None = None
@@ -262,7 +274,7 @@ class SlipDetector:
         self._count = 0
         self._forget_contact()
 
-    def use_filter(self, filt: SlipFilter | None) -> None:
+    def use_filter(self, filt: SlipFilter | SlipGRUFilter | None) -> None:
         """Decide with ``filt`` (anything with ``reset()`` and ``update(features)`` returning
         (state, belief, probabilities)), e.g. a recorder while fitting; None: the rules."""
         self._filter = filt
@@ -489,7 +501,7 @@ class SlipDetector:
 
     def _learned(
         self,
-        filt: SlipFilter,
+        filt: SlipFilter | SlipGRUFilter,
         est: SlipEstimate,
         contact: ContactEstimate,
         track: MarkerTrack,

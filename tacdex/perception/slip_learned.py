@@ -24,6 +24,8 @@ stick -> partial -> gross and back one step at a time) turns the per-frame proba
 into a causal state estimate. The coefficients are fitted by
 :mod:`tacdex.perception.slip_fit` on simulated episodes (``tacdex eval`` scenarios of seeds
 disjoint from the evaluation seeds) and shipped as ``slip_model.npz`` beside this module.
+The slip detector's default reads the same features with the recurrent classifier of
+:mod:`~tacdex.perception.slip_sequence` instead, which keeps the contact's history.
 """
 
 from __future__ import annotations
@@ -282,6 +284,10 @@ class SlipModel:
         """3 x 3 Markov chain of the filter: one step at a time along stick-partial-gross."""
         q = 1.0 - self.stay
         return np.array([[self.stay, q, 0.0], [q / 2, self.stay, q / 2], [0.0, q, self.stay]])
+
+    def filter(self) -> SlipFilter:
+        """A fresh causal forward filter (the slip detector's interface) over this model."""
+        return SlipFilter(self)
 
     def save(self, path: str | Path) -> None:
         """Write the model as an npz (plain arrays, no pickle)."""

@@ -1,0 +1,134 @@
+"""The recurrent slip classifier: numpy inference against torch's GRU, learning a state
+that only the history reveals, determinism, its filter, and its file format."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from tacdex.errors import ConfigError
+from tacdex.perception.slip_fit import fit_gru
+from tacdex.perception.slip_learned import FEATURES
+from tacdex.perception.slip_sequence import GRU_MODEL_PATH, SlipGRU
+
+F = len(FEATURES)
+
+
+def _history_task(seed: int, contacts: int = 60, length: int = 24):
+    """Sequences whose state is set by the running sum of feature 0 (the load so far):
+    stick below 3, partial below 6, gross above. One frame's features cannot tell."""
+    rng = np.random.default_rng(seed)
+    xs, ys, ids = [], [], []
+    for c in range(contacts):
+        x = rng.normal(0.0, 1.0, (length, F))
+        x[:, 0] = rng.uniform(0.0, 0.6, length)
+        load = np.cumsum(x[:, 0])
+        xs.append(x)
+        ys.append(1 + (load >= 3.0) + (load >= 6.0))
+        ids.append(np.full(length, c))
+    return np.concatenate(xs), np.concatenate(ys).astype(np.int64), np.concatenate(ids)
+
+
+@pytest.fixture(scope="module")
+def small_gru() -> SlipGRU:
+    x, y, ids = _history_task(0)
+    return fit_gru(x, y, ids, hidden=8, iterations=300, seed=0, batch=32, lr=1e-2)
+
+
+def test_numpy_step_equals_torch_gru(small_gru):
+    m = small_gru
+    h = m.hidden
+    inp = torch.nn.Linear(F, h, dtype=torch.float64)
+    gru = torch.nn.GRU(h, h, batch_first=True, dtype=torch.float64)
+    out = torch.nn.Linear(2 * h, 3, dtype=torch.float64)
+    with torch.no_grad():
+        inp.weight.copy_(torch.from_numpy(m.w_in))
+        inp.bias.copy_(torch.from_numpy(m.b_in))
+        gru.weight_ih_l0.copy_(torch.from_numpy(m.w_ih))
+        gru.bias_ih_l0.copy_(torch.from_numpy(m.b_ih))
+        gru.weight_hh_l0.copy_(torch.from_numpy(m.w_hh))
+        gru.bias_hh_l0.copy_(torch.from_numpy(m.b_hh))
+        out.weight.copy_(torch.from_numpy(m.w_out))
+        out.bias.copy_(torch.from_numpy(m.b_out))
+        xs = np.random.default_rng(5).normal(size=(17, F))
+        u = torch.tanh(inp(torch.from_numpy((xs - m.mean) / m.std)[None]))
+        z, _ = gru(u)
+        want = torch.softmax(out(torch.cat([z, u], -1)), -1)[0].numpy()
+    np.testing.assert_allclose(m.probabilities(xs), want, atol=1e-12)
+
+
+def test_gru_learns_a_state_that_only_the_history_reveals(small_gru):
+    x, y, ids = _history_task(1)  # fresh sequences
+    acc = np.mean(
+        [
+            np.mean(small_gru.probabilities(x[ids == c]).argmax(1) + 1 == y[ids == c])
+            for c in np.unique(ids)
+        ]
+    )
+    # a per-frame rule on feature 0 alone is right only for the majority class's share
+    best_static = max(np.mean(y == k) for k in (1, 2, 3))
+    assert acc > 0.9 > best_static + 0.2
+
+
+def test_fit_is_deterministic():
+    x, y, ids = _history_task(2, contacts=10, length=8)
+    a = fit_gru(x, y, ids, hidden=4, iterations=5, seed=3)
+    b = fit_gru(x, y, ids, hidden=4, iterations=5, seed=3)
+    c = fit_gru(x, y, ids, hidden=4, iterations=5, seed=4)
+    np.testing.assert_array_equal(a.w_hh, b.w_hh)
+    assert not np.array_equal(a.w_hh, c.w_hh)
+
+
+def _constant(cls: int) -> SlipGRU:
+    """A network that gives class ``cls`` (0 stick, 1 partial, 2 gross) on every frame."""
+    h = 2
+    z = np.zeros
+    b_out = np.zeros(3)
+    b_out[cls] = 10.0
+    return SlipGRU(
+        z(F), np.ones(F), z((h, F)), z(h), z((3 * h, h)), z(3 * h), z((3 * h, h)), z(3 * h),
+        z((3, 2 * h)), b_out,
+    )  # fmt: skip
+
+
+def test_filter_reports_partial_before_gross_in_every_contact():
+    filt = _constant(2).filter()
+    states = [filt.update(np.zeros(F))[0] for _ in range(4)]
+    assert states == [2, 3, 3, 3]
+    filt.reset()
+    assert filt.update(np.zeros(F))[0] == 2
+    stick = _constant(0).filter()
+    assert [stick.update(np.zeros(F))[0] for _ in range(3)] == [1, 1, 1]
+    state, belief, p = _constant(1).filter().update(np.full(F, np.nan))  # no evidence
+    assert state == 2 and 0.99 < belief <= 1.0 and np.isclose(p.sum(), 1.0)
+    assert all(b - a <= 1 for a, b in itertools.pairwise(states))
+
+
+def test_file_round_trip_and_bad_files(tmp_path, small_gru):
+    small_gru.save(tmp_path / "g.npz")
+    back = SlipGRU.load(tmp_path / "g.npz")
+    xs = np.random.default_rng(7).normal(size=(9, F))
+    np.testing.assert_array_equal(back.probabilities(xs), small_gru.probabilities(xs))
+    with np.load(tmp_path / "g.npz") as z:
+        arrays = dict(z)
+    np.savez(tmp_path / "old.npz", **{**arrays, "format": np.int64(0)})
+    with pytest.raises(ConfigError, match="format"):
+        SlipGRU.load(tmp_path / "old.npz")
+    np.savez(tmp_path / "short.npz", **{k: v for k, v in arrays.items() if k != "w_hh"})
+    with pytest.raises(ConfigError, match="w_hh"):
+        SlipGRU.load(tmp_path / "short.npz")
+    np.savez(tmp_path / "shape.npz", **{**arrays, "w_out": np.zeros((3, 5))})
+    with pytest.raises(ConfigError, match="w_out"):
+        SlipGRU.load(tmp_path / "shape.npz")
+
+
+def test_shipped_gru_is_the_default_and_is_plain_arrays():
+    from tacdex.perception.slip import default_model
+
+    assert GRU_MODEL_PATH.is_file() and GRU_MODEL_PATH.stat().st_size < 100_000
+    assert isinstance(default_model(), SlipGRU)
+    with np.load(GRU_MODEL_PATH, allow_pickle=False) as z:
+        assert all(z[k].dtype != object for k in z.files)
