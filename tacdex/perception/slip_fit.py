@@ -60,13 +60,14 @@ def _collect_seed(
     from tacdex.perception.estimator import OpenCVEstimator
     from tacdex.perception.evaluation import render_case
     from tacdex.perception.scenarios import sample_cases
+    from tacdex.perception.slip import SlipConfig
 
     xs: list[np.ndarray] = []
     ys: list[int] = []
     ids: list[int] = []
     offset = 0
     for case in sample_cases(seed, n, frames, approach_frames):
-        est = OpenCVEstimator()
+        est = OpenCVEstimator(slip=SlipConfig(method="rules"))  # no shipped model needed
         rec = _Recorder()
         est.slip.use_filter(rec)
         est.reset()
