@@ -165,3 +165,15 @@ def test_shipped_weights_meet_the_goals_on_fresh_held_out_episodes(cnn):
     assert np.median(off) <= 0.1 and np.percentile(off, 95) <= 0.4
     assert correct / total >= 0.97
     assert events == 0 or early / events >= 0.95
+
+
+def test_type_bias_shifts_the_contact_type_decision(box_edge_slide):
+    _, frames = box_edge_slide
+    f = frames[7]
+    assert CNNEstimator().estimate(f).contact.type == "line"
+    patchy = CNNEstimator(type_bias=(0.0, 0.0, 0.0, 100.0)).estimate(f).contact
+    assert patchy.contact and patchy.type == "patch" and patchy.line is None
+    with pytest.raises(ConfigError, match="type_bias"):
+        CNNEstimator(type_bias=(0.0, 1.0))
+    with pytest.raises(ConfigError, match="type_bias"):
+        CNNEstimator(type_bias=(0.0, 0.0, math.nan, 0.0))

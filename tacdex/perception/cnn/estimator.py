@@ -70,6 +70,12 @@ SLIP_SWITCH = 1.0
 #: slides with long partial phases, chosen on held-out development seed 555 of the eval
 #: scenarios (not on the seeds the tests and reports use)
 SLIP_CLASS_WEIGHTS = (1.0, 1.0, 2.0, 0.5)
+#: offsets added to the contact model's type logits (none, point, line, patch) before the
+#: arg-max: +1 on line, chosen on development seeds 2000-2001 of the eval scenarios (20
+#: episodes, each as rendered and under ``--hard``) as the offset in {0, 0.5, ..., 3} with
+#: the best contact-type accuracy over both: under ``--hard`` 0.786 -> 0.827 (line contacts
+#: called patches, 12 % -> 1 %), as rendered 0.841 -> 0.839
+CONTACT_TYPE_BIAS = (0.0, 0.0, 1.0, 0.0)
 
 
 def load_estimator(name: str) -> Estimator:
@@ -144,6 +150,8 @@ class CNNEstimator(Estimator):
             leaves the per-frame outputs as they are (the default).
         slip_class_weights: weights of the slip model's class probabilities (none,
             stick, partial, gross), see :data:`SLIP_CLASS_WEIGHTS`.
+        type_bias: offsets of the contact-type logits (none, point, line, patch), see
+            :data:`CONTACT_TYPE_BIAS`.
     """
 
     name = "cnn"
@@ -156,7 +164,12 @@ class CNNEstimator(Estimator):
         refine: bool = True,
         slip_switch: float = SLIP_SWITCH,
         slip_class_weights: tuple[float, float, float, float] = SLIP_CLASS_WEIGHTS,
+        type_bias: tuple[float, float, float, float] = CONTACT_TYPE_BIAS,
     ) -> None:
+        b = np.asarray(type_bias, np.float64)
+        if b.shape != (len(CONTACT_TYPES),) or not np.all(np.isfinite(b)):
+            raise ConfigError("type_bias", type_bias, f"{len(CONTACT_TYPES)} finite numbers")
+        self._type_bias = b
         w = np.asarray(slip_class_weights, np.float64)
         if w.shape != (4,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
             raise ConfigError("slip_class_weights", slip_class_weights, "4 positive numbers")
@@ -262,7 +275,7 @@ class CNNEstimator(Estimator):
         H, W = shape
         k = float(px_to_canvas(1.0, shape, CONTACT_SIZE))  # canvas units per px
         present = float(pres) > 0.0
-        order = np.argsort(-typ)
+        order = np.argsort(-(typ + self._type_bias))
         ctype = CONTACT_TYPES[int(order[0])]
         if present and ctype == "none":
             ctype = CONTACT_TYPES[int(order[1])]
