@@ -102,6 +102,9 @@ def main() -> None:
     from tacdex.cli import quiet_import_pybullet
 
     quiet_import_pybullet()
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")  # as in the loop (see execute)
     fast = bench_ticks(2, args.ticks, args.seed)
     full = bench_ticks(1, max(10, args.ticks // 3), args.seed)
     out: dict[str, object] = {

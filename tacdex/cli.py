@@ -79,8 +79,17 @@ def dispatch(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> 
         return 2
 
 
+def one_blas_thread() -> None:
+    """Hold numpy's BLAS (OpenBLAS) to one thread in this process and its workers unless
+    ``OPENBLAS_NUM_THREADS`` is set: every command runs single-threaded per frame (dataset
+    commands scale out over processes), and BLAS threads only wait on each other and on
+    other processes there. Takes effect only before numpy is first imported."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``tacdex`` console script; returns the process exit code."""
+    one_blas_thread()
     return dispatch(build_parser(), argv)
 
 

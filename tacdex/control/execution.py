@@ -295,7 +295,23 @@ def execute(
     planned surface; open loop in ``none`` mode), ``press``, ``execute``, ``release``,
     ``settle``. ``hook`` (optional) receives a dict per sensor frame for recording. Never
     raises on estimator or QP failures.
+
+    The loop runs on one core: numpy's BLAS is held to one thread meanwhile
+    (``threadpoolctl``), since its threads for the frame-sized vector products of the
+    renderer and the estimators only wait for each other, and for any other process on
+    the machine (on this 2-core machine with one core busy, a grasp ran at 0.44-0.68x real
+    time with the default threads and 1.02x with one).
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _execute(world, task, config, hook)
+
+
+def _execute(
+    world, task: Task, config: ExecutionConfig, hook: Hook | None = None
+) -> ExecutionResult:
+    """:func:`execute` without the thread limit (already in place)."""
     from tacdex.sim.palm import SimPalm
 
     wcfg = world.config
@@ -307,7 +323,7 @@ def execute(
         if config.feedback == "oracle":
             located = (world.box_pose(), tuple(wcfg.box_size_m))
         else:
-            probe = execute(world, probe_task(task), replace(config, **PROBE_CONFIG), hook)
+            probe = _execute(world, probe_task(task), replace(config, **PROBE_CONFIG), hook)
             counts.update({f"probe_{k_}": v for k_, v in probe.counts.items()})
             if probe.estimate is not None and not probe.aborted:
                 located = (probe.estimate, probe.size_m)

@@ -50,7 +50,7 @@ def test_pose_quaternions_and_measured_poses_match_scipy():
         np.testing.assert_allclose(world.palm_pose(1), world.palms[1].sensor.X_WS(), atol=1e-12)
 
 
-def _short_pull(box_scale: float, feedback: str):
+def _short_pull(box_scale: float, feedback: str, hook=None):
     start, goal = PlanarPose(0.0, 0.0, 0.0, 0), PlanarPose(0.008, 0.0, 0.0, 0)
     task = Task("pull", BOX, start, goal, pull_plan(BOX, start, goal))
     true_box = Box(tuple(v * box_scale for v in BOX.size_m), BOX.mass_kg)
@@ -58,12 +58,20 @@ def _short_pull(box_scale: float, feedback: str):
     with PalmWorld(cfg, X_WO=start.matrix(true_box)) as world:
         world.step(24)
         steps0 = world.steps
-        result = execute(world, task, ExecutionConfig(feedback=feedback))
+        result = execute(world, task, ExecutionConfig(feedback=feedback), hook=hook)
         return result, world.steps - steps0, cfg
 
 
 def test_control_ticks_run_at_the_physics_rate_and_frames_at_the_sensor_rate():
-    r, steps, cfg = _short_pull(1.0, "oracle")
+    from threadpoolctl import threadpool_info
+
+    def blas_threads() -> set[int]:
+        return {d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"}
+
+    seen: set[int] = set()
+    before = blas_threads()
+    r, steps, cfg = _short_pull(1.0, "oracle", hook=lambda d: seen.update(blas_threads()))
+    assert seen == {1} and blas_threads() == before  # one BLAS thread in the loop only
     assert r.success
     # one control tick per physics step; a sensor frame every physics_hz / sensor_hz ticks
     assert r.ticks == steps

@@ -155,7 +155,9 @@ def test_process_dataset_cnn_family_matches_frame_by_frame(dataset, tmp_path):
     with h5py.File(out, "r") as f:
         assert json.loads(f.attrs["estimator"]) == "perception-cnn"
         est = f["estimates"]
-        np.testing.assert_allclose(est["line"][:], np.array(want_line), atol=1e-9)
+        # equal up to float32 round-off: a batch of frames through the network is not
+        # bitwise the same as one frame at a time
+        np.testing.assert_allclose(est["line"][:], np.array(want_line), rtol=1e-6, atol=1e-9)
         np.testing.assert_array_equal(est["slip_state"][:], np.array(want_slip))
 
 
