@@ -225,9 +225,12 @@ def fit_gru(
 
 
 def _seeds(text: str) -> list[int]:
+    """Seeds from ``"100-165"`` / ``"1,4,7-9"``; a :class:`ConfigError` names bad text."""
     out: list[int] = []
     for part in text.split(","):
-        a, _, b = part.partition("-")
+        a, _, b = part.strip().partition("-")
+        if not a.isdigit() or not (b or a).isdigit() or int(b or a) < int(a):
+            raise ConfigError("seeds", text, "seeds such as 100-165 or 1,4,7-9")
         out.extend(range(int(a), int(b or a) + 1))
     return out
 
@@ -254,6 +257,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--out", default=None, help="output npz (default: the shipped file)")
     args = ap.parse_args(argv)
+    if args.workers < 1 or args.n < 1:
+        ap.error("--workers and --n must be at least 1")
     x, y, contacts = collect(_seeds(args.seeds), args.n, workers=args.workers)
     if args.model == "gru":
         out = args.out or str(GRU_MODEL_PATH)

@@ -132,3 +132,22 @@ def test_shipped_gru_is_the_default_and_is_plain_arrays():
     assert isinstance(default_model(), SlipGRU)
     with np.load(GRU_MODEL_PATH, allow_pickle=False) as z:
         assert all(z[k].dtype != object for k in z.files)
+
+
+def test_collect_does_not_depend_on_the_worker_count():
+    from tacdex.perception.slip_fit import collect
+
+    one = collect([100, 101], n=1, workers=1)
+    two = collect([100, 101], n=1, workers=2)
+    for a, b in zip(one, two, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert len(np.unique(one[2])) >= 2  # one contact per episode at least
+
+
+def test_bad_seed_lists_are_named():
+    from tacdex.perception.slip_fit import _seeds
+
+    assert _seeds("3-5,9") == [3, 4, 5, 9]
+    for bad in ("abc", "5-3", "1,,2", "-4"):
+        with pytest.raises(ConfigError, match="seeds"):
+            _seeds(bad)
