@@ -9,11 +9,11 @@ from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from tacdex.control.setups import grasp_setup, pivot_setup, pull_setup
 from tacdex.control.tasks import Task
 from tacdex.control.timeline import view_shifts
+from tacdex.sim.transforms import matrix_from_rotvec, rotation_angle, rotvec_from_matrix
 
 
 def tz(x: float, y: float, z: float) -> np.ndarray:
@@ -27,7 +27,7 @@ def pose_error(X_a: np.ndarray, X_b: np.ndarray, planar: bool = True) -> tuple[f
     """(position error (m), rotation angle error (rad)); planar: position in x-y only."""
     d = X_a[:3, 3] - X_b[:3, 3]
     pos = float(np.linalg.norm(d[:2] if planar else d))
-    rot = float(Rotation.from_matrix(X_a[:3, :3] @ X_b[:3, :3].T).magnitude())
+    rot = rotation_angle(X_a[:3, :3] @ X_b[:3, :3].T)
     return pos, rot
 
 
@@ -49,12 +49,12 @@ def correction(X_est: np.ndarray, X_plan: np.ndarray, gain: float, planar: bool)
     estimated pose towards the planned one: x, y and the rotation (planar: yaw only)."""
     R = X_plan[:3, :3] @ X_est[:3, :3].T
     d = X_plan[:3, 3] - X_est[:3, 3]
-    rv = Rotation.from_matrix(R).as_rotvec()
+    rv = rotvec_from_matrix(R)
     if planar:
         rv = np.array([0.0, 0.0, rv[2]])
     d = np.array([d[0], d[1], 0.0])  # heights are set by the table and the plan
     C = np.eye(4)
-    C[:3, :3] = Rotation.from_rotvec(gain * rv).as_matrix()
+    C[:3, :3] = matrix_from_rotvec(gain * rv)
     p = X_est[:3, 3]
     C[:3, 3] = p - C[:3, :3] @ p + gain * d
     return C

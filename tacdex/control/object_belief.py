@@ -22,9 +22,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from tacdex.errors import ConfigError
+from tacdex.sim.transforms import mean_rotation
 
 Segment = tuple[np.ndarray, np.ndarray]
 
@@ -374,5 +374,5 @@ class ObjectBelief:
             return None
         out = np.eye(4)
         out[:3, 3] = np.mean([e[:3, 3] for e in ests], 0)
-        out[:3, :3] = Rotation.from_matrix(np.array([e[:3, :3] for e in ests])).mean().as_matrix()
+        out[:3, :3] = mean_rotation(np.array([e[:3, :3] for e in ests]))
         return out

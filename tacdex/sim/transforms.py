@@ -73,3 +73,55 @@ def from_pos_quat(pos: tuple[float, ...], quat_xyzw: tuple[float, ...]) -> np.nd
 def to_pos_quat(X: np.ndarray) -> tuple[list[float], list[float]]:
     """Position (m) and pybullet quaternion (x, y, z, w) of a pose."""
     return list(X[:3, 3]), list(Rotation.from_matrix(X[:3, :3]).as_quat())
+
+
+def quat_from_matrix(rot: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a 3 x 3 rotation matrix (w >= 0)."""
+    m = np.asarray(rot, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
+    else:
+        i = int(np.argmax(np.diag(m)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * math.sqrt(max(1.0 + m[i, i] - m[j, j] - m[k, k], 1e-300))
+        q = [0.0, 0.0, 0.0, (m[k, j] - m[j, k]) / s]
+        q[i] = s / 4
+        q[j] = (m[j, i] + m[i, j]) / s
+        q[k] = (m[k, i] + m[i, k]) / s
+    out = np.array(q)
+    out /= np.linalg.norm(out)
+    return -out if out[3] < 0 else out
+
+
+def rotvec_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis x angle, rad, angle in [0, pi]) of a 3 x 3 rotation; via the
+    quaternion, so exact near the identity and near half turns (as scipy's ``as_rotvec``)."""
+    x, y, z, w = quat_from_matrix(R)
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return 2.0 * np.array([x, y, z])
+    return (2.0 * math.atan2(s, w) / s) * np.array([x, y, z])
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    """Angle (rad, in [0, pi]) of a 3 x 3 rotation: :func:`rotvec_from_matrix`'s norm."""
+    x, y, z, w = quat_from_matrix(R)
+    return 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
+
+
+def matrix_from_rotvec(rv: np.ndarray) -> np.ndarray:
+    """3 x 3 rotation of a rotation vector (axis x angle, rad)."""
+    rx, ry, rz = (float(v) for v in rv)
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    k = 0.5 - angle * angle / 48.0 if angle < 1e-6 else math.sin(0.5 * angle) / angle
+    return quat_matrix((k * rx, k * ry, k * rz, math.cos(0.5 * angle)))
+
+
+def mean_rotation(Rs: np.ndarray) -> np.ndarray:
+    """Chordal L2 mean of K rotations (K x 3 x 3): the principal eigenvector of the summed
+    quaternion outer products (as scipy's ``Rotation.mean``)."""
+    q = np.array([quat_from_matrix(R) for R in Rs])
+    _, vecs = np.linalg.eigh(q.T @ q)
+    return quat_matrix(vecs[:, -1])

@@ -13,26 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tacdex.errors import InputError
-
-
-def quat_from_matrix(rot: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) of a 3 x 3 rotation matrix (w >= 0)."""
-    m = np.asarray(rot, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
-    else:
-        i = int(np.argmax(np.diag(m)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * math.sqrt(max(1.0 + m[i, i] - m[j, j] - m[k, k], 1e-300))
-        q = [0.0, 0.0, 0.0, (m[k, j] - m[j, k]) / s]
-        q[i] = s / 4
-        q[j] = (m[j, i] + m[i, j]) / s
-        q[k] = (m[k, i] + m[i, k]) / s
-    out = np.array(q)
-    out /= np.linalg.norm(out)
-    return -out if out[3] < 0 else out
+from tacdex.sim.transforms import quat_from_matrix
 
 
 def matrix_from_quat(q: np.ndarray) -> np.ndarray:
