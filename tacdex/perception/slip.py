@@ -116,11 +116,13 @@ class SlipConfig:
         growth_ratio: a marker keeps growing when its relative displacement growth over
             the window is at least this fraction of the reference markers'.
         growth_min_px: markers displaced less than this (px) are left out of that test.
-        method: ``learned`` (default): the per-frame state from the fitted classifier over
-            the tests' evidence, through a causal forward filter
-            (:mod:`~tacdex.perception.slip_learned`); ``rules``: the hand-set thresholds
-            above. The learned path reads ``window``, ``residual_px``,
-            ``follow_tolerance`` and ``confirm_frames``; the others apply to ``rules``.
+        method: ``learned`` (default): the state from the shipped classifier over the
+            tests' evidence, causal over the frames of a contact (the GRU of
+            :mod:`~tacdex.perception.slip_sequence`, or a given
+            :class:`~tacdex.perception.slip_learned.SlipModel` with its forward filter);
+            ``rules``: the hand-set thresholds above. The learned path reads ``window``,
+            ``residual_px``, ``follow_tolerance`` and ``confirm_frames``; the others apply to
+            ``rules``.
     """
 
     window: int = 3
