@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# Produce the shipped CNN weights (tacdex/perception/cnn/weights/{contact,slip}.pt) from a
+# Produce the shipped CNN weights (tacdex/perception/cnn/weights/{contact,slip}.pt and the
+# temporal slip head slip_temporal.npz) from a
 # dataset the repo generates. One command:  bash benchmarks/train_shipped_cnn.sh
 # DATA (default data/cnn_train) is resumed if it exists. Runs on CPU and is deterministic
 # (fixed seeds, one torch thread per model); the two models train in parallel, about
-# 12 min on the 2-core machine (dataset ~1-2 min, then contact and slip side by side).
+# 17 min on the 2-core machine (dataset ~1-2 min, contact and slip side by side, the head).
 set -euo pipefail
 DATA=${DATA:-data/cnn_train}
 OUT=${OUT:-tacdex/perception/cnn/weights}
@@ -18,4 +19,7 @@ python -m tacdex.perception.cnn.cli train slip --data "$DATA" --epochs 16 --pati
 SLIP=$!
 wait $CONTACT
 wait $SLIP
+# the temporal slip head reads the new CNNs' outputs (about 5 min more)
+python -m tacdex.perception.cnn.slip_temporal --contact "$OUT/contact.pt" --slip "$OUT/slip.pt" \
+    --out "$OUT/slip_temporal.npz"
 ls -l "$OUT"

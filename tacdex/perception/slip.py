@@ -50,6 +50,7 @@ from tacdex.perception.marker_growth import growth_fraction
 from tacdex.perception.markers import MarkerTrack
 from tacdex.perception.slip_learned import (
     FEATURE_INDEX,
+    FEATURES,
     MODEL_PATH,
     SlipFilter,
     SlipModel,
@@ -73,7 +74,7 @@ def default_model() -> SlipClassifier | None:
     global _MODEL
     if _MODEL is None:
         if GRU_MODEL_PATH.is_file():
-            _MODEL = SlipGRU.load(GRU_MODEL_PATH)
+            _MODEL = SlipGRU.load(GRU_MODEL_PATH).expect(FEATURES)
         elif MODEL_PATH.is_file():
             _MODEL = SlipModel.load(MODEL_PATH)
     return _MODEL
@@ -262,6 +263,8 @@ class SlipDetector:
         self._count = 0
         if self.config.method == "learned":
             model = model or default_model()
+        if isinstance(model, SlipGRU):
+            model.expect(FEATURES)
         self._filter = model.filter() if model is not None else None
         self._contact_start: list[np.ndarray] = []
         self._moving = 0

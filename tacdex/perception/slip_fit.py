@@ -160,13 +160,15 @@ def fit_gru(
     lr: float = 3e-3,
     weight_decay: float = 1e-4,
     batch: int = 256,
+    features: tuple[str, ...] = FEATURES,
 ) -> SlipGRU:
     """Fit the recurrent classifier :class:`~tacdex.perception.slip_sequence.SlipGRU`.
 
     Each contact (the frames of one ``contacts`` number, in order) is one sequence; Adam
     minimises the per-frame cross-entropy of the states ``y`` (1 stick, 2 partial,
     3 gross) over ``iterations`` mini-batches of ``batch`` contacts drawn with ``seed``.
-    Runs on one CPU thread, so the same data and seed give the same weights.
+    ``features`` names the columns of ``x``. Runs on one CPU thread, so the same data and
+    seed give the same weights.
     """
     import torch
 
@@ -174,6 +176,8 @@ def fit_gru(
         raise ConfigError("features", x.shape, "one row per state and contact number")
     if not (isinstance(hidden, int) and hidden >= 1):
         raise ConfigError("hidden", hidden, "an integer >= 1")
+    if len(features) != x.shape[1]:
+        raise ConfigError("features", features, f"{x.shape[1]} names, one per column of x")
     mean, std = x.mean(axis=0), x.std(axis=0) + 1e-6
     runs = [np.flatnonzero(contacts == c) for c in np.unique(contacts)]
     length = max(len(r) for r in runs)
@@ -211,6 +215,7 @@ def fit_gru(
         return t.detach().numpy().astype(np.float64)
 
     return SlipGRU(
+        features=tuple(features),
         mean=mean,
         std=std,
         w_in=arr(inp.weight),

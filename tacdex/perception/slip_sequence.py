@@ -9,6 +9,10 @@ keeps that history in a hidden state and gives p(stick, partial, gross) per fram
 reported before gross slip within a contact). It is causal: a frame's state uses only
 that frame and the ones before it.
 
+The same network serves any per-frame evidence: :data:`~tacdex.perception.slip_learned.FEATURES`
+for the OpenCV path (``slip_gru.npz`` here), the CNN slip model's outputs for the CNN path
+(:mod:`tacdex.perception.cnn.slip_temporal`); the file records the feature names.
+
 The network (``hidden`` units: a tanh input layer, one GRU cell, a linear read-out of the
 GRU state and the input layer) is fitted with torch by
 :func:`tacdex.perception.slip_fit.fit_gru` and runs here in plain numpy (about 20 us per
@@ -47,7 +51,8 @@ class SlipGRU:
             reset, update, new (as ``torch.nn.GRU``).
         w_out, b_out: (3, 2H), (3,) read-out of [GRU state, input layer] to the logits of
             stick, partial, gross.
-        features: the feature names the weights were fitted for.
+        features: the feature names the weights were fitted for (F of them); a consumer
+            checks them with :meth:`expect` (default: the OpenCV path's slip features).
     """
 
     mean: np.ndarray
@@ -63,9 +68,9 @@ class SlipGRU:
     features: tuple[str, ...] = FEATURES
 
     def __post_init__(self) -> None:
-        if tuple(self.features) != FEATURES:
-            raise ConfigError("features", self.features, f"the feature list {FEATURES}")
-        f, h = len(FEATURES), self.hidden
+        if not (len(self.features) >= 1 and all(isinstance(n, str) for n in self.features)):
+            raise ConfigError("features", self.features, "a tuple of feature names")
+        f, h = len(self.features), self.hidden
         want = {
             "mean": (f,),
             "std": (f,),
@@ -87,6 +92,13 @@ class SlipGRU:
                 raise ConfigError(name, "non-finite values", "finite weights")
         if np.any(self.std <= 0):
             raise ConfigError("std", "values <= 0", "positive standard deviations")
+
+    def expect(self, features: tuple[str, ...]) -> SlipGRU:
+        """This model, if it was fitted for ``features`` (by name, in order); a
+        :class:`~tacdex.errors.ConfigError` naming both lists otherwise."""
+        if tuple(self.features) != tuple(features):
+            raise ConfigError("features", self.features, f"the feature list {features}")
+        return self
 
     @property
     def hidden(self) -> int:
@@ -118,9 +130,10 @@ class SlipGRU:
             out[i], h = self.step(x, h)
         return out
 
-    def filter(self) -> SlipGRUFilter:
-        """A fresh causal filter (the slip detector's interface) over this network."""
-        return SlipGRUFilter(self)
+    def filter(self, weights: tuple[float, float, float] | None = None) -> SlipGRUFilter:
+        """A fresh causal filter (the slip detector's interface) over this network; see
+        :class:`SlipGRUFilter` for ``weights``."""
+        return SlipGRUFilter(self, weights)
 
     def save(self, path: str | Path) -> None:
         """Write the weights as an npz (plain arrays, no pickle), via a temporary name."""
@@ -150,14 +163,19 @@ class SlipGRU:
 class SlipGRUFilter:
     """Causal state estimate over one contact with a :class:`SlipGRU`.
 
-    The state is the most probable class, except that gross slip straight after stick is
-    reported as partial slip (partial slip always comes first, as in the forward filter of
+    The state is the most probable class (after ``weights`` on p(stick, partial, gross),
+    default 1 each), except that gross slip straight after stick is reported as partial
+    slip (partial slip always comes first, as in the forward filter of
     :class:`~tacdex.perception.slip_learned.SlipFilter`). ``reset()`` at contact loss or a
     new episode.
     """
 
-    def __init__(self, model: SlipGRU) -> None:
+    def __init__(self, model: SlipGRU, weights: tuple[float, float, float] | None = None) -> None:
         self.model = model
+        w = np.ones(3) if weights is None else np.asarray(weights, np.float64)
+        if w.shape != (3,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+            raise ConfigError("weights", weights, "3 positive numbers (stick, partial, gross)")
+        self._w = w
         self._h: np.ndarray | None = None
         self._state = 1
 
@@ -174,7 +192,7 @@ class SlipGRUFilter:
         if not np.all(np.isfinite(x)):
             x = np.where(np.isfinite(x), x, self.model.mean)
         p, self._h = self.model.step(x, self._h)
-        state = int(np.argmax(p)) + 1
+        state = int(np.argmax(p * self._w)) + 1
         if state == 3 and self._state == 1:
             state, belief = 2, float(p[1] + p[2])
         else:

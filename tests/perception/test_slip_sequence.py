@@ -13,6 +13,7 @@ from tacdex.errors import ConfigError
 from tacdex.perception.slip_fit import fit_gru
 from tacdex.perception.slip_learned import FEATURES
 from tacdex.perception.slip_sequence import GRU_MODEL_PATH, SlipGRU
+from tacdex.sim.frame import SlipState
 
 F = len(FEATURES)
 
@@ -151,3 +152,52 @@ def test_bad_seed_lists_are_named():
     for bad in ("abc", "5-3", "1,,2", "-4"):
         with pytest.raises(ConfigError, match="seeds"):
             _seeds(bad)
+
+
+def test_temporal_head_of_the_cnn_path(tmp_path, box_edge_slide):
+    """The CNN path's temporal head: its features, the partial-before-gross rule, resets,
+    the feature-list check, and the same states on the frame and the batched paths."""
+    from tacdex.perception.cnn.estimator import CNNEstimator
+    from tacdex.perception.cnn.slip_temporal import (
+        CNN_SLIP_FEATURES,
+        TemporalSlip,
+        temporal_features,
+    )
+    from tacdex.perception.contact import ContactEstimate
+
+    k = len(CNN_SLIP_FEATURES)
+    z = np.zeros
+    b_out = np.array([0.0, 0.0, 10.0])  # always gross
+    gross = SlipGRU(
+        z(k), np.ones(k), z((2, k)), z(2), z((6, 2)), z(6), z((6, 2)), z(6), z((3, 4)), b_out,
+        features=CNN_SLIP_FEATURES,
+    )  # fmt: skip
+    c = ContactEstimate(
+        True, "line", (10.0, 20.0), 50.0, 0.5, None, None, z((4, 4), bool), 1, (4, 4)
+    )
+    moved = ContactEstimate(
+        True, "line", (13.0, 24.0), 50.0, 0.5, None, None, z((4, 4), bool), 1, (4, 4)
+    )
+    x = temporal_features(np.array([0.1, 0.6, 0.2, 0.1]), moved, np.array([10.0, 20.0]), 5)
+    np.testing.assert_allclose(x[:4], np.log([0.1, 0.6, 0.2, 0.1]))
+    assert x[4] == pytest.approx(np.log1p(0.5)) and x[5] == pytest.approx(5.0)
+    assert x[6] == 0.0 and x[7] == pytest.approx(0.5)
+    head = TemporalSlip(gross)
+    p = np.array([0.0, 0.9, 0.05, 0.05])
+    assert [head.step(c, p)[0] for _ in range(3)] == [2, 3, 3]
+    head.reset()
+    state, q = head.step(c, p)
+    assert state == 2 and q[0] == 0.0 and np.isclose(q.sum(), 1.0)
+    with pytest.raises(ConfigError, match="features"):
+        TemporalSlip(_constant(2))  # fitted for the OpenCV features
+    # on an estimator: frame by frame and batched give the same states
+    gross.save(tmp_path / "t.npz")
+    est = CNNEstimator(temporal=tmp_path / "t.npz")
+    _, frames = box_edge_slide
+    part = frames[:12]
+    est.reset()
+    one = [est.estimate(f).slip.state for f in part]
+    seq = est.estimate_sequence([f.rgb for f in part], part[0].rgb_ref, part[0].mm_per_px)
+    assert [e.slip.state for e in seq] == one
+    touching = [s for s in one if s != SlipState.NONE]
+    assert touching[:2] == [SlipState.PARTIAL, SlipState.GROSS]

@@ -49,6 +49,7 @@ from tacdex.perception.cnn.preprocess import (
     slip_input,
 )
 from tacdex.perception.cnn.refine import LineRefiner
+from tacdex.perception.cnn.slip_temporal import TemporalSlip
 from tacdex.perception.contact import ContactEstimate, EllipseEstimate, LineEstimate
 from tacdex.perception.estimator import Estimate, Estimator
 from tacdex.perception.io import validate_inputs, validate_mm_per_px, validate_pair
@@ -59,6 +60,8 @@ from tacdex.sim.frame import SlipState
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 #: the shipped checkpoints (``benchmarks/train_shipped_cnn.sh`` produces them)
 SHIPPED = {"contact": WEIGHTS_DIR / "contact.pt", "slip": WEIGHTS_DIR / "slip.pt"}
+#: the shipped temporal slip head (``python -m tacdex.perception.cnn.slip_temporal``)
+TEMPORAL_PATH = WEIGHTS_DIR / "slip_temporal.npz"
 ESTIMATOR_NAMES: tuple[str, ...] = ("opencv", "cnn")
 _MASK_SCALE = 2
 _LAYOUT = torch.channels_last
@@ -152,6 +155,10 @@ class CNNEstimator(Estimator):
             stick, partial, gross), see :data:`SLIP_CLASS_WEIGHTS`.
         type_bias: offsets of the contact-type logits (none, point, line, patch), see
             :data:`CONTACT_TYPE_BIAS`.
+        temporal: the slip state from the temporal head over the slip model's outputs
+            (:mod:`~tacdex.perception.cnn.slip_temporal`): True uses the shipped one when
+            its file is there, a path loads that one, False reports the arg-max of the
+            slip model's (filtered) probabilities per frame.
     """
 
     name = "cnn"
@@ -165,6 +172,7 @@ class CNNEstimator(Estimator):
         slip_switch: float = SLIP_SWITCH,
         slip_class_weights: tuple[float, float, float, float] = SLIP_CLASS_WEIGHTS,
         type_bias: tuple[float, float, float, float] = CONTACT_TYPE_BIAS,
+        temporal: bool | str | Path = True,
     ) -> None:
         b = np.asarray(type_bias, np.float64)
         if b.shape != (len(CONTACT_TYPES),) or not np.all(np.isfinite(b)):
@@ -192,6 +200,13 @@ class CNNEstimator(Estimator):
         self._ref_half: np.ndarray | None = None
         self._half_key: tuple | None = None
         self._hist: deque[np.ndarray] = deque(maxlen=CLIP)
+        self._temporal: TemporalSlip | None = None
+        if temporal is not False:
+            from tacdex.perception.slip_sequence import SlipGRU
+
+            path = TEMPORAL_PATH if temporal is True else Path(temporal)
+            if temporal is not True or path.is_file():
+                self._temporal = TemporalSlip(SlipGRU.load(path))
 
     def reset(self) -> None:
         """Forget the slip clip, the slip filter's belief (and marker motion)."""
@@ -199,6 +214,8 @@ class CNNEstimator(Estimator):
             self._tracker.reset()
         self._hist.clear()
         self._belief = None
+        if self._temporal is not None:
+            self._temporal.reset()
 
     def _filter(self, p: np.ndarray, belief: np.ndarray | None) -> np.ndarray:
         """One forward step of the slip-state filter: belief from model output ``p``."""
@@ -343,14 +360,18 @@ class CNNEstimator(Estimator):
         return contact
 
     def _slip_state(
-        self, contact: ContactEstimate, p: np.ndarray, track: MarkerTrack | None
+        self,
+        contact: ContactEstimate,
+        p: np.ndarray,
+        track: MarkerTrack | None,
+        state_id: int | None = None,
     ) -> SlipEstimate:
         disp = None if track is None else track.displacement_px
         if not contact.contact:
             return SlipEstimate(SlipState.NONE, 1.0, displacement_px=disp)
         p = p.copy()
         p[SlipState.NONE] = 0.0  # the contact model decides whether there is contact
-        state = SlipState(int(np.argmax(p)))
+        state = SlipState(int(np.argmax(p)) if state_id is None else state_id)
         conf = float(p[state] / max(p.sum(), 1e-9))
         n_in = int(contact.mask_at(track.markers_px[track.found]).sum()) if track is not None else 0
         return SlipEstimate(state, conf, n_contact_markers=n_in, displacement_px=disp)
@@ -381,15 +402,20 @@ class CNNEstimator(Estimator):
             ref_half,
         )
         t2 = time.perf_counter()
+        state = None
         if contact.contact:
             self._hist.append(feats)
             p = self.slip_probabilities(slip_input(list(self._hist))[None])[0]
             p = self._belief = self._filter(p, self._belief)
+            if self._temporal is not None:
+                state, p = self._temporal.step(contact, p)
         else:
             self._hist.clear()
             self._belief = None
+            if self._temporal is not None:
+                self._temporal.reset()
             p = np.zeros(4)
-        slip = self._slip_state(contact, p, track)
+        slip = self._slip_state(contact, p, track, state)
         t3 = time.perf_counter()
         lat = {"markers": (t1 - t0) * 1e3, "contact": (t2 - t1) * 1e3, "slip": (t3 - t2) * 1e3}
         return Estimate(contact, slip, track, lat, float(t_s))
@@ -469,13 +495,25 @@ class CNNEstimator(Estimator):
         for k in range(0, len(clips), batch):
             probs[rows[k : k + batch]] = self.slip_probabilities(np.stack(clips[k : k + batch]))
         belief = None
+        temporal = (
+            None
+            if self._temporal is None
+            else TemporalSlip(self._temporal.model, self._temporal.weights)
+        )
+        states: list[int | None] = [None] * n
         for i, c in enumerate(contacts):
             belief = self._filter(probs[i], belief) if c.contact else None
             if belief is not None:
                 probs[i] = belief
+            if temporal is not None and c.contact:
+                states[i], probs[i] = temporal.step(c, probs[i])
+            elif temporal is not None:
+                temporal.reset()
         t2 = time.perf_counter()
         lat = {"markers": 0.0, "contact": (t1 - t0) * 1e3 / n, "slip": (t2 - t1) * 1e3 / n}
         return [
-            Estimate(c, self._slip_state(c, probs[i], None), None, dict(lat), float(times[i]))
+            Estimate(
+                c, self._slip_state(c, probs[i], None, states[i]), None, dict(lat), float(times[i])
+            )
             for i, c in enumerate(contacts)
         ]
