@@ -361,6 +361,9 @@ def _execute(
     # box the probe found)
     guarded = config.feedback != "none" and task.primitive != "push"
     found = [not guarded] * n
+    # a palm that backed off to re-touch must first be seen out of contact: frames of the
+    # old touch (the palm still leaving, or lagging its command) do not find the surface
+    clear = [True] * n
     streak = [0] * n
     v_app = config.standoff_m / config.approach_s
     for j in range(n):
@@ -414,7 +417,9 @@ def _execute(
             if state == "approach":
                 for j in range(n):
                     touched = touching(ests[j], frames[j], config.feedback)
-                    streak[j] = streak[j] + 1 if touched else 0
+                    clear[j] = clear[j] or not touched
+                    counted = touched and clear[j] and pending is None
+                    streak[j] = streak[j] + 1 if counted else 0
                     if not found[j] and streak[j] >= TOUCH_FRAMES:
                         found[j] = True
                     elif not found[j] and not touched and pending is None:
@@ -437,7 +442,7 @@ def _execute(
                     if np.linalg.norm(shift[:2, 3] - shifts[0][:2, 3]) > RETOUCH_MIN_M:
                         counts["retouch"] += 1
                         surface[0] -= RETOUCH_BACKOFF_M
-                        found[0], streak[0] = False, 0
+                        found[0], streak[0], clear[0] = False, 0, False
                         pending = (frames_n + RETOUCH_WAIT_FRAMES, shift)
                     else:
                         state, t_state = "press", tf

@@ -170,3 +170,15 @@ def test_pivot_is_replanned_for_the_box_touched_and_lands_on_the_goal():
     np.testing.assert_allclose(
         new.plan.object.matrices()[-1][:2, 3], [task.goal.x_m, task.goal.y_m], atol=1e-9
     )
+
+
+def test_a_retouch_waits_for_the_old_touch_to_end():
+    """Trial 62 of the pull protocol backs off to re-touch; frames of the old touch (the palm
+    still leaving it) used to count as the new one, so the palm pressed 2 mm short, lost the
+    box and aborted. The new touch now needs a frame out of contact first."""
+    from tacdex.control.trials import TrialConfig, run_one
+
+    cfg = TrialConfig(primitive="pull", n=100, feedback="tactile", seed=7)
+    r = run_one("pull", "tactile", 7, cfg, 62)
+    assert r.counts.get("retouch") == 1 and "abort_lost_contact" not in r.counts
+    assert r.success and r.pos_err_m < 0.003
