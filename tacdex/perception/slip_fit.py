@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 
 import numpy as np
 
@@ -92,20 +93,42 @@ def collect(
     estimator lost the contact, or a new episode began): the frames a recurrent model
     reads as one sequence. ``workers`` processes render the seeds; the result does not
     depend on their number."""
-    args = [(s, n, frames, approach_frames) for s in seeds]
+    return collect_seeds(_collect_seed, [(s, n, frames, approach_frames) for s in seeds], workers)
+
+
+SeedPart = tuple[np.ndarray, np.ndarray, np.ndarray, int]
+
+
+def collect_seeds(
+    collect_seed: Callable[..., SeedPart], args: list[tuple], workers: int = 1
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run ``collect_seed(*a)`` for every ``a`` in ``args`` (in ``workers`` processes when
+    > 1; the result does not depend on their number) and join the parts: each returns
+    (features, states, contact numbers from 0, its number of contacts), and the joined
+    contact numbers stay distinct across parts."""
     if workers > 1:
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(workers) as pool:
-            parts = list(pool.map(_collect_seed, *zip(*args, strict=True)))
+            parts = list(pool.map(collect_seed, *zip(*args, strict=True)))
     else:
-        parts = [_collect_seed(*a) for a in args]
+        parts = [collect_seed(*a) for a in args]
     offsets = np.cumsum([0] + [p[3] for p in parts])
     return (
         np.concatenate([p[0] for p in parts]),
         np.concatenate([p[1] for p in parts]),
         np.concatenate([p[2] + o for p, o in zip(parts, offsets, strict=False)]),
     )
+
+
+def sequence_accuracy(model: SlipGRU, x: np.ndarray, y: np.ndarray, contacts: np.ndarray) -> float:
+    """Share of frames whose most probable class (the network read contact by contact, no
+    filter rule) is the true state ``y`` (1-3)."""
+    right = [
+        np.sum(model.probabilities(x[r]).argmax(axis=1) + 1 == y[r])
+        for r in (contacts == c for c in np.unique(contacts))
+    ]
+    return float(np.sum(right) / len(y))
 
 
 def fit(
@@ -264,21 +287,22 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.workers < 1 or args.n < 1:
         ap.error("--workers and --n must be at least 1")
-    x, y, contacts = collect(_seeds(args.seeds), args.n, workers=args.workers)
+    try:
+        seeds = _seeds(args.seeds)
+    except ConfigError as e:
+        ap.error(str(e))
+    x, y, contacts = collect(seeds, args.n, workers=args.workers)
     if args.model == "gru":
         out = args.out or str(GRU_MODEL_PATH)
         gru = fit_gru(x, y, contacts, args.hidden, args.iterations, args.seed)
         gru.save(out)
-        pred = np.concatenate(
-            [gru.probabilities(x[contacts == c]).argmax(axis=1) + 1 for c in np.unique(contacts)]
-        )
-        y = np.concatenate([y[contacts == c] for c in np.unique(contacts)])
+        accuracy = sequence_accuracy(gru, x, y, contacts)
     else:
         out = args.out or str(MODEL_PATH)
         model = fit(x, y, args.lam, args.stay, args.stick_belief)
         model.save(out)
-        pred = model.probabilities(x).argmax(axis=1) + 1
-    print(json.dumps({"frames": len(y), "train_accuracy": float(np.mean(pred == y)), "out": out}))
+        accuracy = float(np.mean(model.probabilities(x).argmax(axis=1) + 1 == y))
+    print(json.dumps({"frames": len(y), "train_accuracy": accuracy, "out": out}))
     return 0
 
 

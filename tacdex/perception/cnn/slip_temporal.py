@@ -179,27 +179,15 @@ def collect(
     """Temporal features (N x F), true slip states (N,) and contact numbers (N,) of the
     contact frames of ``n`` episodes per seed, each as rendered and under ``--hard``, with
     the CNN checkpoints given (default: the shipped ones)."""
-    k = len(seeds)
-    if workers > 1:
-        from concurrent.futures import ProcessPoolExecutor
+    from tacdex.perception.slip_fit import collect_seeds
 
-        with ProcessPoolExecutor(workers) as pool:
-            parts = list(
-                pool.map(_collect_seed, seeds, [n] * k, [contact_path] * k, [slip_path] * k)
-            )
-    else:
-        parts = [_collect_seed(s, n, contact_path, slip_path) for s in seeds]
-    offsets = np.cumsum([0] + [p[3] for p in parts])
-    return (
-        np.concatenate([p[0] for p in parts]),
-        np.concatenate([p[1] for p in parts]),
-        np.concatenate([p[2] + o for p, o in zip(parts, offsets, strict=False)]),
-    )
+    args = [(s, n, contact_path, slip_path) for s in seeds]
+    return collect_seeds(_collect_seed, args, workers)
 
 
 def main(argv: list[str] | None = None) -> int:
     from tacdex.perception.cnn.estimator import TEMPORAL_PATH
-    from tacdex.perception.slip_fit import _seeds, fit_gru
+    from tacdex.perception.slip_fit import _seeds, fit_gru, sequence_accuracy
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", default="100-129", help="scenario seeds, e.g. 100-129")
@@ -223,10 +211,8 @@ def main(argv: list[str] | None = None) -> int:
         x, y, contacts, args.hidden, args.iterations, args.seed, features=CNN_SLIP_FEATURES
     )
     model.save(args.out)
-    runs = [contacts == c for c in np.unique(contacts)]
-    pred = np.concatenate([model.probabilities(x[r]).argmax(axis=1) + 1 for r in runs])
-    truth = np.concatenate([y[r] for r in runs])
-    print(json.dumps({"frames": len(y), "train_accuracy": float(np.mean(pred == truth))}))
+    accuracy = sequence_accuracy(model, x, y, contacts)
+    print(json.dumps({"frames": len(y), "train_accuracy": accuracy, "out": args.out}))
     return 0
 
 
