@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from tacdex.sim.frame import SlipState
-from tacdex.sim.shapes import Box, Cylinder, Shape
+from tacdex.sim.shapes import EDGE_A, EDGE_B, Box, Cylinder, Shape
 
 PARTIAL_SLIP_FRACTION = 0.10
 GROSS_STICK_FRACTION = 0.05
@@ -56,11 +56,11 @@ def _line_through(shape: Shape, X_SO: np.ndarray) -> tuple[np.ndarray, np.ndarra
     R, c = X_SO[:3, :3], X_SO[:3, 3]
     if isinstance(shape, Box):
         V = shape.vertices() @ R.T + c
-        E = np.asarray(shape.edges())
         # The lowest edge: the first with the least max-end height (as min() with a key).
-        a, b = E[int(np.argmin(np.maximum(V[E[:, 0], 2], V[E[:, 1], 2])))]
+        k = int(np.argmin(np.maximum(V[EDGE_A, 2], V[EDGE_B, 2])))
+        a, b = EDGE_A[k], EDGE_B[k]
         d = V[b, :2] - V[a, :2]
-        return (V[a, :2], d) if np.linalg.norm(d) > 1e-9 else None
+        return (V[a, :2], d) if math.hypot(d[0], d[1]) > 1e-9 else None
     if isinstance(shape, Cylinder):
         axis = R[:, 0]
         w = -(np.array([0.0, 0.0, 1.0]) - axis[2] * axis)

@@ -377,10 +377,8 @@ class GelSlimModel:
         contact_mask = np.zeros((H, W), bool)
         stick_mask = np.zeros((H, W), bool)
         markers_px = self.markers_ref_px.copy()
-        # The noise's positive half is added while the rest image is copied (one pass); the
-        # shaded ROI gets it again after it is drawn, the negative half comes last.
-        noise = self.effects.draw_noise()
-        rgb = self._clean_ref.copy() if noise is None else cv2.add(self._clean_ref, noise[0])
+        # The contact is drawn on a copy of the rest image; the sensor noise goes on last.
+        rgb = self._clean_ref.copy()
         normal_force, shear_force, n_contact, n_slip = 0.0, np.zeros(2), 0, 0
         stiffness = math.nan
         line = None
@@ -432,11 +430,7 @@ class GelSlimModel:
             inside, moved = self._sampler.sample(field, work)
             markers_px[inside] += moved
             if len(hr):
-                drawn = self._draw(rgb, depth_mm[rs, cs], field, work, hr, hc)
-                if noise is not None:
-                    view, pos = rgb[rs, cs], noise[0][rs, cs]
-                    for sr, sc in drawn:
-                        cv2.add(view[sr, sc], pos[sr, sc], dst=view[sr, sc])
+                self._draw(rgb, depth_mm[rs, cs], field, work, hr, hc)
             contact_mask.reshape(-1)[idx] = True
             stick_mask.reshape(-1)[idx[~sh.slip]] = True
             normal_force = float(p.sum(dtype=np.float64)) * self.m_per_px**2
@@ -446,7 +440,7 @@ class GelSlimModel:
             if n_contact:
                 line = contact_line(shape, X_SO, rows, cols, self.m_per_px)
         return TactileFrame(
-            rgb=rgb if noise is None else cv2.subtract(rgb, noise[1], dst=rgb),
+            rgb=self.effects.add_noise_inplace(rgb),
             rgb_ref=self.rgb_ref,
             mm_per_px=cfg.mm_per_px,
             markers_px=markers_px,

@@ -83,8 +83,9 @@ _EDGES = [
     for b in range(a + 1, 8)
     if np.count_nonzero(_CORNERS[a] != _CORNERS[b]) == 1
 ]
-_EDGE_A = np.array([a for a, _ in _EDGES])
-_EDGE_B = np.array([b for _, b in _EDGES])
+#: The edges' first and second corner indices (the :meth:`Box.edges` pairs as two arrays).
+EDGE_A = np.array([a for a, _ in _EDGES])
+EDGE_B = np.array([b for _, b in _EDGES])
 
 
 @dataclass(frozen=True)
@@ -163,11 +164,11 @@ class Box:
         None when no part of the box lies below ``z_max``.
         """
         V = self._corners @ X_SO[:3, :3].T + X_SO[:3, 3]
-        za = V[_EDGE_A, 2] - z_max
-        zb = V[_EDGE_B, 2] - z_max
+        za = V[EDGE_A, 2] - z_max
+        zb = V[EDGE_B, 2] - z_max
         cross = za * zb < 0
         t = (za[cross] / (za[cross] - zb[cross]))[:, None]
-        Va, Vb = V[_EDGE_A[cross]], V[_EDGE_B[cross]]
+        Va, Vb = V[EDGE_A[cross]], V[EDGE_B[cross]]
         P = np.concatenate([V[V[:, 2] <= z_max], Va + t * (Vb - Va)])
         if len(P) < 3:
             return None
