@@ -41,6 +41,8 @@ class ContactConfig:
             contact rather than its shaded skirt).
         core_relative: the same for the core region (where markers stick longest).
         min_area_mm2: smaller regions count as no contact.
+        min_cells: so do regions of fewer cells of the reduced grid (a coarse image's noise
+            speck of a few cells can exceed ``min_area_mm2`` there).
         line_elongation: major/minor axis ratio above which a region is a line.
         point_max_area_mm2: compact, filled regions up to this area are point-like.
         hollow_patch: a region whose raw (unfilled) mask covers less than this fraction of
@@ -55,6 +57,7 @@ class ContactConfig:
     relative: float = 0.25
     core_relative: float = 0.5
     min_area_mm2: float = 0.8
+    min_cells: int = 12
     line_elongation: float = 3.0
     point_max_area_mm2: float = 150.0
     hollow_patch: float = 0.6
@@ -68,6 +71,8 @@ class ContactConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(name, v, "a finite number >= 0")
+        if not (isinstance(self.min_cells, int) and self.min_cells >= 1):
+            raise ConfigError("min_cells", self.min_cells, "an integer >= 1")
         if not (math.isfinite(self.line_elongation) and self.line_elongation > 1):
             raise ConfigError("line_elongation", self.line_elongation, "a number > 1")
         if not (0 <= self.relative < 1):
@@ -335,7 +340,7 @@ class ContactDetector:
         mom = cv2.moments(small, binaryImage=True)
         area_px = float(mom["m00"]) * cfg.scale**2
         area_mm2 = area_px * mm_per_px**2
-        if mom["m00"] <= 0 or area_mm2 < cfg.min_area_mm2:
+        if mom["m00"] < cfg.min_cells or area_mm2 < cfg.min_area_mm2:
             empty = np.zeros_like(small)
             return ContactEstimate(
                 False, "none", None, 0.0, 0.0, None, None, empty, cfg.scale, (h, w)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from perc_helpers import box_edge_frame, box_face_frame, draw_markers, grid_points, sphere_frame
 
-from tacdex.perception.contact import ContactDetector
+from tacdex.perception.contact import ContactConfig, ContactDetector
 from tacdex.perception.evaluation import iou, line_errors
 from tacdex.sim import ImageOptions
 
@@ -167,3 +167,18 @@ def test_partial_sort_quantile_equals_numpy_percentile(n):
     a = np.random.default_rng(n).random(n).astype(np.float32)
     for q in (0.5, 0.9):
         assert quantile(a, q) == pytest.approx(float(np.percentile(a, 100 * q)), abs=1e-6)
+
+
+def test_a_speck_of_a_few_cells_is_no_contact_even_where_it_spans_the_min_area():
+    # A coarse sensor (the palms' half-resolution GelSlim, 0.212 mm/px): one reduced cell
+    # covers 0.18 mm^2, so a noise speck of a handful of cells passes ``min_area_mm2``.
+    mm = 0.212
+    img = REF.copy()
+    cv2.circle(img, (200, 160), 2, (200, 115, 60), -1)
+    loose = ContactDetector(ContactConfig(min_cells=1)).estimate(img, REF, mm)
+    cells = loose.area_px / ContactConfig().scale ** 2
+    assert loose.contact and loose.area_mm2 >= ContactConfig().min_area_mm2
+    assert cells < ContactConfig().min_cells
+    assert not ContactDetector().estimate(img, REF, mm).contact
+    # the same speck on a fine sensor is tiny in mm^2: the area rule rejects it there
+    assert not ContactDetector(ContactConfig(min_cells=1)).estimate(img, REF, MM).contact
