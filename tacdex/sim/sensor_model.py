@@ -400,7 +400,7 @@ class GelSlimModel:
             # In contact: penetrated pixels that reach the deformed surface (see gel.py).
             # Inside a flat face the skirt equals the penetration, so the test allows the
             # blur's float32 rounding (and the pyramid's 1e-7 relative error) there.
-            touch = hit_mm >= skirt[hr, hc] * _TOUCH_TOLERANCE
+            touch = hit_mm >= skirt.reshape(-1)[hr * skirt.shape[1] + hc] * _TOUCH_TOLERANCE
             lr, lc = hr[touch], hc[touch]
             rows, cols = lr + rs.start, lc + cs.start
             p = hit_pen[touch] * np.float32(cfg.normal_stiffness_n_per_m3)
@@ -416,7 +416,7 @@ class GelSlimModel:
             def carried(new: np.ndarray) -> np.ndarray:
                 return self._carried(rows[new], cols[new], bounds)
 
-            sh = self.shear.update(idx, p, friction, delta, carried)
+            sh = self.shear.update(idx, p, friction, delta, carried, (rows, cols))
             field = gel.spread_points(
                 skirt.shape,
                 lr,

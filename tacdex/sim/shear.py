@@ -73,9 +73,10 @@ class ShearMemory:
     ) -> None:
         H, W = shape
         self.width = W
-        # Sensor-frame (x, y) (m) of every pixel, by flat index row * W + col.
-        self._x = np.tile(x_m.astype(np.float32), H)
-        self._y = np.repeat(y_m.astype(np.float32), W)
+        # Sensor-frame x (m) of each column and y of each row (small tables: the contact's
+        # coordinates are gathered from them, not from two frame-sized maps).
+        self._xc = np.ascontiguousarray(x_m, dtype=np.float32)
+        self._yr = np.ascontiguousarray(y_m, dtype=np.float32)
         # Where each pixel sits in the last update's contact list (-1: not in contact).
         self._pos = np.full(H * W, -1, dtype=np.int32)
         self.k_t = float(k_t)
@@ -101,6 +102,7 @@ class ShearMemory:
         friction: float,
         delta_SO: np.ndarray,
         carried_m: np.ndarray | Callable[[np.ndarray], np.ndarray],
+        rows_cols: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> ShearResult:
         """Advance the memory by one object motion and return the contact's shear state.
 
@@ -114,11 +116,14 @@ class ShearMemory:
                 last update; newly touching pixels stick there. Or a function of the N-bool
                 mask of the newly touching pixels that returns theirs (n_new x 2), so only
                 those are looked up.
+            rows_cols: the pixels' (rows, cols) when known (else derived from ``idx``).
         """
         idx = np.asarray(idx, dtype=np.int64)
         touching = len(self._idx) > 0  # the last update had a contact
-        x = self._x[idx]
-        y = self._y[idx]
+        if rows_cols is None:
+            rows_cols = np.divmod(idx, self.width)
+        x = self._xc[rows_cols[1]]
+        y = self._yr[rows_cols[0]]
         if touching:
             at = self._pos[idx]
             was = at >= 0

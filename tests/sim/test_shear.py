@@ -170,7 +170,9 @@ def test_tangent_stiffness_falls_with_partial_slip_and_vanishes_in_sliding():
     """Graded pressure: rim points slip first, the ratio falls monotonically, and once
     every point slides the load no longer changes (ratio 0, Coulomb's plateau)."""
     mem, idx = _memory(seed=1)
-    x, y = mem._x[idx], mem._y[idx]
+    grid = np.linspace(-2e-3, 2e-3, 40, dtype=np.float32)  # the patch's x and y (m)
+    rows, cols = np.divmod(idx, 40)
+    x, y = grid[cols], grid[rows]
     p = (1e4 * (1.0 - (x**2 + y**2) / 8.1e-6)).astype(np.float32)  # ~0 at the rim
     zero = np.zeros((len(idx), 2), np.float32)
     mem.update(idx, p, 0.5, np.eye(4), zero)
