@@ -22,9 +22,16 @@ from tacdex.control.primitives import (
     pivot_plan,
     pivot_result,
     pull_plan,
+    push_path,
     push_plan,
 )
 from tacdex.control.primitives.pivot import PIVOT_DIRECTIONS
+from tacdex.control.primitives.push import (
+    GENTLEST_RADIUS_M,
+    LOOP_EXTRA_M,
+    LOOP_FACTOR,
+    RADIUS_STEPS,
+)
 from tacdex.control.primitives.trajectory import matrix_from_quat, quat_from_matrix
 from tacdex.errors import ConfigError
 
@@ -84,10 +91,29 @@ def test_dubins_paths_end_at_goal_respect_curvature_and_reverse_symmetry() -> No
         assert math.isclose(back.length_m, path.length_m, rel_tol=1e-9)
 
 
+def test_push_path_takes_the_gentlest_turn_that_does_not_loop() -> None:
+    s, g = (0.0, 0.0, 0.0), (0.10, 0.02, math.radians(15.0))  # the default push task
+    path = push_path(s, g)
+    assert R < path.radius_m <= GENTLEST_RADIUS_M
+    dist = math.hypot(g[0] - s[0], g[1] - s[1])
+    assert path.length_m <= LOOP_FACTOR * dist + LOOP_EXTRA_M
+    # every gentler radius of the ladder loops back on this task
+    radii = np.geomspace(GENTLEST_RADIUS_M, R, RADIUS_STEPS)
+    for r in radii[radii > path.radius_m + 1e-12]:
+        assert dubins_path(s, g, float(r)).length_m > LOOP_FACTOR * dist + LOOP_EXTRA_M
+    # no gentler radius allowed: the plain shortest path of the turning radius
+    assert push_path(s, g, R, R).length_m == dubins_path(s, g, R).length_m
+    # a goal only reachable by looping keeps the turning radius
+    back = (0.0, 0.05, math.pi)
+    assert push_path(s, back).radius_m == R
+    with pytest.raises(ConfigError):
+        push_path(s, g, R, float("nan"))
+
+
 def test_push_plan_samples_and_palm_behind_the_box() -> None:
     start, goal = PlanarPose(0.0, 0.0, 0.2, 0), PlanarPose(0.4, 0.1, -0.3, 0)
     plan = push_plan(BOX, start, goal)
-    path = dubins_path((0.0, 0.0, 0.2), (0.4, 0.1, -0.3), R)
+    path = push_path((0.0, 0.0, 0.2), (0.4, 0.1, -0.3))
     assert len(plan) == math.ceil(path.length_m / 0.0075 - 1e-9) + 1
     np.testing.assert_allclose(plan.object.matrices()[-1], goal.matrix(BOX), atol=1e-6)
     rel = plan.palm_in_object(0)

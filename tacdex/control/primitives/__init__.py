@@ -9,7 +9,7 @@ lift, move + rotate, place).
 from tacdex.control.primitives.grasp import grasp_plan
 from tacdex.control.primitives.pivot import pivot_plan, pivot_result
 from tacdex.control.primitives.pull import pull_plan
-from tacdex.control.primitives.push import dubins_path, push_plan
+from tacdex.control.primitives.push import dubins_path, push_path, push_plan
 from tacdex.control.primitives.trajectory import PoseTrajectory, PrimitivePlan
 
 __all__ = [
@@ -20,5 +20,6 @@ __all__ = [
     "pivot_plan",
     "pivot_result",
     "pull_plan",
+    "push_path",
     "push_plan",
 ]

@@ -6,7 +6,10 @@ form and kept only when it really ends at the goal, and the shortest is taken. T
 port used a turning radius of 0.125 m and samples every 7.5 mm.
 
 The palm pushes the box's face opposite to its body +x axis (box heading = path heading),
-at the centre of that face; its z axis points along the heading into the box.
+at the centre of that face; its z axis points along the heading into the box. A push takes
+the gentlest turns that reach the goal without looping back (:func:`push_path`): a palm
+centred on the face turns the box by moving its centre of pressure across the face, which
+a flat palm can do only up to half its width.
 Phases: 0 = pushing along the path.
 """
 
@@ -23,6 +26,18 @@ from tacdex.errors import ConfigError, InfeasibleError
 
 TURNING_RADIUS_M: float = 0.125
 SAMPLE_STEP_M: float = 0.0075
+#: Largest turning radius a push tries (m). Quasi-statically, a box on its four corners
+#: turning at radius R needs its push line off the face centre by a distance that grows as
+#: R shrinks: 31 mm for the default box at 0.125 m, 13 mm at 0.2 m
+#: (``benchmarks/push_mechanics.py``). A palm centred on the face can move its centre of
+#: pressure only half its width (20 mm for the palms' 40 mm pads); past that the contact
+#: rolls onto the palm's rim and the box turns less than the palm.
+GENTLEST_RADIUS_M: float = 0.3
+#: Radii tried, geometrically spaced from the gentlest down to the turning radius.
+RADIUS_STEPS: int = 8
+#: A path longer than LOOP_FACTOR x the straight distance + LOOP_EXTRA_M loops back.
+LOOP_FACTOR: float = 1.25
+LOOP_EXTRA_M: float = 0.01
 _TAU = 2.0 * math.pi
 
 
@@ -139,22 +154,51 @@ def dubins_path(
     return best
 
 
+def push_path(
+    start: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    radius_m: float = TURNING_RADIUS_M,
+    max_radius_m: float = GENTLEST_RADIUS_M,
+) -> DubinsPath:
+    """The Dubins path of a push from ``start`` to ``goal`` (x, y, heading; m, m, rad).
+
+    The gentlest of :data:`RADIUS_STEPS` turning radii from ``max_radius_m`` down to
+    ``radius_m`` (m) whose path does not loop back (no longer than :data:`LOOP_FACTOR` x the
+    straight distance + :data:`LOOP_EXTRA_M`); the shortest path of radius ``radius_m`` when
+    none qualifies, or when ``max_radius_m <= radius_m``.
+    """
+    if not (math.isfinite(max_radius_m) and max_radius_m > 0):
+        raise ConfigError("max_radius_m", max_radius_m, "a finite radius > 0 m")
+    if max_radius_m > radius_m:
+        dist = math.hypot(goal[0] - start[0], goal[1] - start[1])
+        for r in np.geomspace(max_radius_m, radius_m, RADIUS_STEPS)[:-1]:
+            path = dubins_path(start, goal, float(r))
+            if path.length_m <= LOOP_FACTOR * dist + LOOP_EXTRA_M:
+                return path
+    return dubins_path(start, goal, radius_m)
+
+
 def push_plan(
     box: Box,
     start: PlanarPose,
     goal: PlanarPose,
     radius_m: float = TURNING_RADIUS_M,
     step_m: float = SAMPLE_STEP_M,
+    max_radius_m: float = GENTLEST_RADIUS_M,
 ) -> PrimitivePlan:
-    """Push the box from ``start`` to ``goal`` (same placement) along a Dubins path."""
+    """Push the box from ``start`` to ``goal`` (same placement) along the Dubins path of
+    :func:`push_path` (turning radius between ``radius_m`` and ``max_radius_m``, m)."""
     if start.face != goal.face:
         raise ConfigError(
             "goal.face", goal.face, f"the start face {start.face} (push keeps the placement)"
         )
     if not (math.isfinite(step_m) and step_m > 0):
         raise ConfigError("step_m", step_m, "a finite step > 0 m")
-    path = dubins_path(
-        (start.x_m, start.y_m, start.yaw_rad), (goal.x_m, goal.y_m, goal.yaw_rad), radius_m
+    path = push_path(
+        (start.x_m, start.y_m, start.yaw_rad),
+        (goal.x_m, goal.y_m, goal.yaw_rad),
+        radius_m,
+        max_radius_m,
     )
     samples = path.sample(step_m)
     # The heading is R_z(yaw) e_x; in the body it is R_face^T e_x for every yaw.
