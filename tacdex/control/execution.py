@@ -80,6 +80,15 @@ RETOUCH_WAIT_FRAMES = 3
 PROBED = ("grasp", "push", "pivot")
 #: The probing touch: a short press, no object-state correction (the box must not move).
 PROBE_CONFIG = {"localise": False, "correction_gain": 1e-3, "release_s": 0.1, "settle_s": 0.05}
+#: Object-state control of a push: every this many sensor frames the push is re-planned
+#: from the estimated box pose (MPC-style), while the box is further than
+#: ``PUSH_REPLAN_STOP_M`` from the goal and the new path is at most ``PUSH_REPLAN_SLACK``
+#: (factor, m) times the straight way left (a Dubins path that loops back is refused). A
+#: pusher cannot drag the box sideways, so the rigid palm correction of the other primitives
+#: would only turn the palm off the face.
+PUSH_REPLAN_FRAMES = 9
+PUSH_REPLAN_STOP_M = 0.015
+PUSH_REPLAN_SLACK = (1.5, 0.02)
 #: Hard cap on control ticks of one execution.
 MAX_TICKS = 5000
 
@@ -219,6 +228,25 @@ def replanned_push(task: Task, X_WO: np.ndarray, size_m: tuple[float, ...]) -> T
     return Task("push", box, start, task.goal, push_plan(box, start, task.goal))
 
 
+def repushed(task: Task, X_WO: np.ndarray) -> Task | None:
+    """The push re-planned from the box estimated at ``X_WO`` (4 x 4) to the task's goal,
+    or None near the goal or where the new path would loop (see ``PUSH_REPLAN_SLACK``)."""
+    from tacdex.control.primitives import push_plan
+
+    start = located_start(X_WO, task.start.face)
+    goal = task.goal
+    way = math.hypot(goal.x_m - start.x_m, goal.y_m - start.y_m)
+    if way < PUSH_REPLAN_STOP_M:
+        return None
+    plan = push_plan(task.box, start, goal)
+    path = plan.object.positions_m
+    length = float(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1).sum())
+    factor, extra = PUSH_REPLAN_SLACK
+    if length > factor * way + extra:
+        return None
+    return Task("push", task.box, start, goal, plan)
+
+
 def replanned_pivot(
     task: Task,
     surface: list[float],
@@ -290,7 +318,8 @@ def execute(
     plan, commands both palms and steps the physics once); at the sensor rate both palms'
     frames are rendered and estimated, the object belief is updated, the contact-state
     controller (QP1 + QP2) runs and the object-state correction is applied (the issue's
-    "each sensor frame"). Phases: ``approach`` (guarded in tactile / oracle mode: each palm
+    "each sensor frame"; a push is re-planned from the estimate instead, see
+    :func:`repushed`). Phases: ``approach`` (guarded in tactile / oracle mode: each palm
     moves along its normal until its sensor sees contact, at most ``SEARCH_M`` past the
     planned surface; open loop in ``none`` mode), ``press``, ``execute``, ``release``,
     ``settle``. ``hook`` (optional) receives a dict per sensor frame for recording. Never
@@ -382,6 +411,7 @@ def _execute(
         counts["stopped_early"] += 1
         stopped, state = True, "done"
     s = 0.0
+    replanned_at = 0  # the sensor frame of the last push re-plan
     cmd_status = state
     while state != "done":
         t = ticks * dt_ctrl  # time since the start of the execution (s)
@@ -501,10 +531,18 @@ def _execute(
                         aborted = True  # a pusher that loses contact just catches up
                         counts["abort_lost_contact"] += 1
                     usable = any(e.valid for e in ests) or config.feedback == "oracle"
-                    if usable:  # else hold: no correction from a frame that showed nothing
-                        E = correction(X_est, X_plan, config.correction_gain, planar) @ E
-                    else:
+                    if not usable:  # hold: no correction from a frame that showed nothing
                         counts["hold"] += 1
+                    elif task.primitive != "push":
+                        E = correction(X_est, X_plan, config.correction_gain, planar) @ E
+                    elif frames_n - replanned_at >= PUSH_REPLAN_FRAMES:
+                        new_task = repushed(task, X_est)
+                        replanned_at = frames_n
+                        if new_task is not None:
+                            task = new_task
+                            tl = Timeline(task.plan, config.speed_m_s, config.turn_rate_rad_s)
+                            t_state, s = t, 0.0
+                            counts["replan"] += 1
                 if task.primitive == "grasp" and truth[2, 3] < X_plan[2, 3] - 0.015:
                     dropped = True
                 if t - t_state >= tl.duration_s or aborted:

@@ -140,6 +140,27 @@ def test_push_is_replanned_from_the_box_found_by_touch():
     np.testing.assert_allclose(rear[0, 3], -size[0] / 2, atol=1e-9)
 
 
+def test_a_push_is_replanned_from_the_estimate_unless_near_the_goal_or_looping():
+    from tacdex.control.execution import PUSH_REPLAN_STOP_M, repushed
+
+    task = default_task("push")
+    box, goal = task.box, task.goal
+    # mid-way and a little off the plan: re-planned from there, ending on the goal
+    X_mid = task.plan.object.matrices()[len(task.plan) // 2]
+    yaw = math.atan2(X_mid[1, 0], X_mid[0, 0]) + math.radians(1.0)
+    mid = PlanarPose(X_mid[0, 3], X_mid[1, 3] - 0.001, yaw, 0)
+    new = repushed(task, mid.matrix(box))
+    obj = new.plan.object.matrices()
+    np.testing.assert_allclose(obj[0], mid.matrix(box), atol=1e-9)
+    np.testing.assert_allclose(obj[-1], goal.matrix(box), atol=1e-6)
+    # within PUSH_REPLAN_STOP_M of the goal: keep the plan
+    near = PlanarPose(goal.x_m - 0.8 * PUSH_REPLAN_STOP_M, goal.y_m, goal.yaw_rad, 0)
+    assert repushed(task, near.matrix(box)) is None
+    # a box beside its goal, heading away: only a loop gets there
+    beside = PlanarPose(goal.x_m - 0.03, goal.y_m + 0.03, goal.yaw_rad + math.pi / 2, 0)
+    assert repushed(task, beside.matrix(box)) is None
+
+
 def test_pivot_is_replanned_for_the_box_touched_and_lands_on_the_goal():
     from tacdex.control.execution import replanned_pivot, touch_scale
 
