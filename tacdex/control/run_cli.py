@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from tacdex.errors import ConfigError
@@ -94,7 +95,9 @@ def _cmd_trial(args: argparse.Namespace) -> int:
 
     def progress(i: int, r) -> None:
         print(
-            f"trial {i + 1}/{cfg.n}: success={r.success} pos_err_mm={r.pos_err_m * 1e3:.2f}",
+            f"trial {i + 1}/{cfg.n}: success={r.success} pos_err_mm={r.pos_err_m * 1e3:.2f}"
+            f" rot_err_deg={math.degrees(r.rot_err_rad):.2f} aborted={r.aborted}"
+            f" dropped={r.dropped}",
             file=sys.stderr,
             flush=True,
         )
