@@ -18,24 +18,14 @@ from __future__ import annotations
 import argparse
 import json
 
-import numpy as np
-
-
-def corner_wrench(a: float, b: float, yaw_rate: float) -> np.ndarray:
-    """Friction wrench (f_x, f_y, m_z) per unit friction force on the box moving at unit
-    speed along +x while turning at ``yaw_rate`` (rad/m), corners at (+-a, +-b) (m)."""
-    w = np.zeros(3)
-    for x in (-a, a):
-        for y in (-b, b):
-            v = np.array([1.0 - yaw_rate * y, yaw_rate * x])
-            f = -0.25 * v / np.linalg.norm(v)
-            w += [f[0], f[1], x * f[1] - y * f[0]]
-    return w
-
 
 def main() -> None:
     from tacdex.control.placements import Box
-    from tacdex.control.primitives.push import TURNING_RADIUS_M
+    from tacdex.control.primitives.push import (
+        TURNING_RADIUS_M,
+        corner_friction_wrench,
+        push_line_offset_m,
+    )
     from tacdex.sim.palm_world import PalmWorldConfig
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -47,12 +37,11 @@ def main() -> None:
     half_width_mm = 0.5 * PalmWorldConfig().sensor.gel_size_mm[1]
     rows = []
     for r in args.radius_m:
-        f_x, f_y, m_z = corner_wrench(a, b, 1.0 / r)
-        # the palm supplies (-f_x, -f_y, -m_z); a pure push at (-a, p) has moment p f_x
+        f_x, f_y, _ = corner_friction_wrench(a, b, 1.0 / r)
         rows.append(
             {
                 "turning_radius_m": r,
-                "push_offset_mm": round(-m_z / f_x * 1e3, 1),
+                "push_offset_mm": round(push_line_offset_m(box.size_m, r) * 1e3, 1),
                 "table_side_force_over_push": round(abs(f_y / f_x), 6),
             }
         )

@@ -31,6 +31,8 @@ from tacdex.control.primitives.push import (
     LOOP_EXTRA_M,
     LOOP_FACTOR,
     RADIUS_STEPS,
+    corner_friction_wrench,
+    push_line_offset_m,
 )
 from tacdex.control.primitives.trajectory import matrix_from_quat, quat_from_matrix
 from tacdex.errors import ConfigError
@@ -89,6 +91,26 @@ def test_dubins_paths_end_at_goal_respect_curvature_and_reverse_symmetry() -> No
         assert path.length_m >= math.hypot(g[0] - s[0], g[1] - s[1]) - 1e-12
         back = dubins_path((g[0], g[1], g[2] + math.pi), (s[0], s[1], s[2] + math.pi), R)
         assert math.isclose(back.length_m, path.length_m, rel_tol=1e-9)
+
+
+def test_corner_friction_wrench_closed_forms() -> None:
+    a, b = 0.045, 0.0715
+    # pure translation: the whole friction opposes the motion, no moment
+    np.testing.assert_allclose(corner_friction_wrench(a, b, 0.0), [-1.0, 0.0, 0.0], atol=1e-15)
+    # a spin about the centre (the yaw rate dominates): no net force, moment -mu m g c with
+    # c the corners' distance from the centre
+    w = corner_friction_wrench(a, b, 1e12)
+    np.testing.assert_allclose(w, [0.0, 0.0, -math.hypot(a, b)], atol=1e-9)
+    # a turn: no side force (the box is symmetric), a moment resisting the turn, growing with
+    # the curvature; a left turn needs the push on the right of the face centre
+    prev = 0.0
+    for radius in (1.0, 0.5, 0.2, 0.125):
+        _, f_y, m_z = corner_friction_wrench(a, b, 1.0 / radius)
+        assert abs(f_y) < 1e-15 and m_z < prev
+        prev = m_z
+    size = (2 * a, 2 * b, 0.05)
+    assert push_line_offset_m(size, 0.125) < push_line_offset_m(size, 0.2) < 0.0
+    assert push_line_offset_m(size, -0.2) == pytest.approx(-push_line_offset_m(size, 0.2))
 
 
 def test_push_path_takes_the_gentlest_turn_that_does_not_loop() -> None:

@@ -28,10 +28,10 @@ TURNING_RADIUS_M: float = 0.125
 SAMPLE_STEP_M: float = 0.0075
 #: Largest turning radius a push tries (m). Quasi-statically, a box on its four corners
 #: turning at radius R needs its push line off the face centre by a distance that grows as
-#: R shrinks: 31 mm for the default box at 0.125 m, 13 mm at 0.2 m
-#: (``benchmarks/push_mechanics.py``). A palm centred on the face can move its centre of
-#: pressure only half its width (20 mm for the palms' 40 mm pads); past that the contact
-#: rolls onto the palm's rim and the box turns less than the palm.
+#: R shrinks (:func:`push_line_offset_m`): 31 mm for the default box at 0.125 m, 13 mm at
+#: 0.2 m. A palm centred on the face can move its centre of pressure only half its width
+#: (20 mm for the palms' 40 mm pads); past that the contact rolls onto the palm's rim and the
+#: box turns less than the palm.
 GENTLEST_RADIUS_M: float = 0.3
 #: Radii tried, geometrically spaced from the gentlest down to the turning radius.
 RADIUS_STEPS: int = 8
@@ -39,6 +39,31 @@ RADIUS_STEPS: int = 8
 LOOP_FACTOR: float = 1.25
 LOOP_EXTRA_M: float = 0.01
 _TAU = 2.0 * math.pi
+
+
+def corner_friction_wrench(half_x_m: float, half_y_m: float, yaw_rate_per_m: float) -> np.ndarray:
+    """Table friction wrench (f_x, f_y, m_z) on a box moving at unit speed along its +x.
+
+    The box rests on its four footprint corners (+-``half_x_m``, +-``half_y_m``), each
+    carrying a quarter of the load; it turns at ``yaw_rate_per_m`` (rad per m travelled, the
+    path's curvature). Each corner's Coulomb friction opposes its velocity. Units: the total
+    friction force (mu m g), and that times metres for m_z, about the box centre.
+    """
+    w = np.zeros(3)
+    for x in (-half_x_m, half_x_m):
+        for y in (-half_y_m, half_y_m):
+            v = np.array([1.0 - yaw_rate_per_m * y, yaw_rate_per_m * x])
+            f = -0.25 * v / np.linalg.norm(v)
+            w += (f[0], f[1], x * f[1] - y * f[0])
+    return w
+
+
+def push_line_offset_m(size_m: tuple[float, float, float], radius_m: float) -> float:
+    """How far from the rear face's centre (m, along body +y) a pure push must act to turn the
+    box (extents ``size_m``, on its -z face) at ``radius_m`` (m, > 0: to the left)."""
+    f_x, _, m_z = corner_friction_wrench(0.5 * size_m[0], 0.5 * size_m[1], 1.0 / radius_m)
+    # the palm cancels the friction: a push -f_x along +x at (-a, p) has moment p f_x = -m_z
+    return float(-m_z / f_x)
 
 
 def _mod2pi(a: float) -> float:
