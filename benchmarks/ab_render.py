@@ -5,9 +5,9 @@ runs of ``tacdex bench render``. This script renders the benchmark scene (the fi
 interaction of :mod:`tacdex.sim.benchmark`, noise on, no pybullet) with each revision's
 ``tacdex`` package in turn, in fresh processes, ``--rounds`` times, and reports the per-round
 times (ms per frame, best of ``--passes`` passes), their medians and the ratio. It also hashes
-every frame's outputs (rgb, depth, markers, masks, contact line, slip state, force) of the box,
-sphere and cylinder scenes on both sensors, so a speed-up can be checked to leave the frames
-byte-identical.
+every frame's outputs (rgb, depth, markers, masks, contact line, slip state, force) of the box
+edge, sphere, cylinder and box face scenes on both sensors, so a speed-up can be checked to
+leave the frames byte-identical.
 
 Usage (from the repository root):
     python benchmarks/ab_render.py [--base REV] [--new REV] [--rounds N] [--passes P]
@@ -57,6 +57,8 @@ scenes = [
                   slide_m=(0.001, 0.0005), twist_rad=0.0, frames=30),
     ScriptedPress(object="cylinder", size_mm=(10.0, 40.0), rpy_rad=(0, 0, 0.3),
                   press_m=0.6e-3, slide_m=(0.0, 0.002), twist_rad=0.05, frames=30),
+    ScriptedPress(object="box", size_mm=(20.0, 15.0, 10.0), rpy_rad=(0, 0, 0.2),
+                  press_m=0.3e-3, slide_m=(0.0015, 0.0), twist_rad=0.03, frames=30),
 ]
 h = hashlib.sha256()
 for cfg in (gelslim3(), gelsight_mini()):
