@@ -57,8 +57,11 @@ from tacdex.control.timeline import Timeline, contact_span, slice_plan, view_shi
 from tacdex.errors import ConfigError
 from tacdex.sim.transforms import invert
 
-#: Planned palm normal force per primitive (N), inside the setups' limits.
-PLANNED_FORCE_N = {"push": 1.0, "pull": 3.0, "pivot": 3.0, "grasp": 4.0}
+#: Planned palm normal force per primitive (N), inside the setups' limits. The pivot's 4.5 N
+#: was chosen on trials 0-39 of ``tacdex trial --primitive pivot --seed 7`` (14 failures at
+#: 3 N, 6 at 4.5 N, 9 at 6 N, 23 at 1.5 N): with too little press the rear palm slips up
+#: the face of a box that has not started to turn and loses it.
+PLANNED_FORCE_N = {"push": 1.0, "pull": 3.0, "pivot": 4.5, "grasp": 4.0}
 #: Furthest a guarded approach searches past the planned contact surface (m).
 SEARCH_M = 0.02
 #: Consecutive frames that must show contact to end a guarded approach (one noisy frame
