@@ -263,6 +263,17 @@ def _seeds(text: str) -> list[int]:
     return out
 
 
+def checked_seeds(ap: argparse.ArgumentParser, args: argparse.Namespace) -> list[int]:
+    """The seeds of ``args.seeds``, after checking ``--workers`` and ``--n``; bad values end
+    the command through ``ap.error`` (usage and exit status 2)."""
+    if args.workers < 1 or args.n < 1:
+        ap.error("--workers and --n must be at least 1")
+    try:
+        return _seeds(args.seeds)
+    except ConfigError as e:
+        ap.error(str(e))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", default="100-165", help="scenario seeds, e.g. 100-165")
@@ -285,12 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--out", default=None, help="output npz (default: the shipped file)")
     args = ap.parse_args(argv)
-    if args.workers < 1 or args.n < 1:
-        ap.error("--workers and --n must be at least 1")
-    try:
-        seeds = _seeds(args.seeds)
-    except ConfigError as e:
-        ap.error(str(e))
+    seeds = checked_seeds(ap, args)
     x, y, contacts = collect(seeds, args.n, workers=args.workers)
     if args.model == "gru":
         out = args.out or str(GRU_MODEL_PATH)

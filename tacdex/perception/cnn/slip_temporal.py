@@ -29,7 +29,6 @@ import sys
 
 import numpy as np
 
-from tacdex.errors import ConfigError
 from tacdex.perception.contact import ContactEstimate
 from tacdex.perception.slip_sequence import SlipGRU
 
@@ -187,7 +186,7 @@ def collect(
 
 def main(argv: list[str] | None = None) -> int:
     from tacdex.perception.cnn.estimator import TEMPORAL_PATH
-    from tacdex.perception.slip_fit import _seeds, fit_gru, sequence_accuracy
+    from tacdex.perception.slip_fit import checked_seeds, fit_gru, sequence_accuracy
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", default="100-129", help="scenario seeds, e.g. 100-129")
@@ -200,12 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--slip", default=None, help="slip checkpoint (default: shipped)")
     ap.add_argument("--out", default=str(TEMPORAL_PATH), help="output npz")
     args = ap.parse_args(argv)
-    if args.workers < 1 or args.n < 1:
-        ap.error("--workers and --n must be at least 1")
-    try:
-        seeds = _seeds(args.seeds)
-    except ConfigError as e:
-        ap.error(str(e))
+    seeds = checked_seeds(ap, args)
     x, y, contacts = collect(seeds, args.n, args.workers, args.contact, args.slip)
     model = fit_gru(
         x, y, contacts, args.hidden, args.iterations, args.seed, features=CNN_SLIP_FEATURES
