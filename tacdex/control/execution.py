@@ -233,15 +233,22 @@ def replanned_push(task: Task, X_WO: np.ndarray, size_m: tuple[float, ...]) -> T
 
 def repushed(task: Task, X_WO: np.ndarray) -> Task | None:
     """The push re-planned from the box estimated at ``X_WO`` (4 x 4) to the task's goal,
-    or None near the goal or where the new path would loop (see ``PUSH_REPLAN_SLACK``)."""
-    from tacdex.control.primitives import push_plan
+    keeping the palm's place across the face (:func:`plan_palm_offset_m`), or None near the
+    goal, where the new path would loop (see ``PUSH_REPLAN_SLACK``) or where its turns need
+    a push line beyond the pad's reach from there (:func:`pad_reaches`)."""
+    from tacdex.control.primitives import push_path, push_plan
+    from tacdex.control.primitives.push import face_extents, pad_reaches, plan_palm_offset_m
 
     start = located_start(X_WO, task.start.face)
     goal = task.goal
     way = math.hypot(goal.x_m - start.x_m, goal.y_m - start.y_m)
     if way < PUSH_REPLAN_STOP_M:
         return None
-    plan = push_plan(task.box, start, goal)
+    offset = plan_palm_offset_m(task.plan)
+    way_path = push_path((start.x_m, start.y_m, start.yaw_rad), (goal.x_m, goal.y_m, goal.yaw_rad))
+    if not pad_reaches(way_path, face_extents(task.box, start.face), offset):
+        return None  # turns tighter than the palm, where it sits, can push the box round
+    plan = push_plan(task.box, start, goal, palm_offset_m=offset)
     path = plan.object.positions_m
     length = float(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1).sum())
     factor, extra = PUSH_REPLAN_SLACK
@@ -569,6 +576,8 @@ def _execute(
                         "perception": sensing.last_perception,
                         "size_m": world.config.box_size_m,
                         "state": state,
+                        # truth, for tracing: palm-box contact points (see palm_contacts)
+                        "palm_contacts_W": [world.palm_contacts(j) for j in range(n)],
                     }
                 )
         # every control tick: the plan at this instant, the press, both palms commanded

@@ -321,6 +321,20 @@ class PalmWorld:
         """pybullet's total normal force (N) between palm ``palm`` and the box (truth)."""
         return self.palms[palm].sensor.contact_normal_force()
 
+    def palm_contacts(self, palm: int) -> np.ndarray:
+        """pybullet's contact points between palm ``palm`` and the box (truth): an (N, 5)
+        array of the point on the box (x, y, z in W, m), the normal force (N) and the
+        magnitude of the friction force (N). For evaluation and tracing only."""
+        pts = self._pb.getContactPoints(
+            self.box, self.palms[palm].body, physicsClientId=self.client
+        )
+        out = np.zeros((len(pts), 5))
+        for i, p in enumerate(pts):
+            out[i, :3] = p[5]
+            out[i, 3] = p[9]
+            out[i, 4] = math.hypot(p[10], p[12])
+        return out
+
     def table_force(self) -> float:
         """pybullet's total normal force (N) between the table and the box (truth)."""
         pts = self._pb.getContactPoints(self.box, self.table, physicsClientId=self.client)

@@ -5,11 +5,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
 from tacdex.control.execution import ExecutionConfig, execute
 from tacdex.control.placements import Box, PlanarPose
 from tacdex.control.primitives import pull_plan
+from tacdex.control.primitives.push import plan_palm_offset_m
 from tacdex.control.tasks import Task, default_task
 from tacdex.control.timeline import Timeline, contact_span, slice_plan
 from tacdex.sim.palm_world import PalmWorld, PalmWorldConfig, _pos_quat
@@ -153,6 +155,9 @@ def test_a_push_is_replanned_from_the_estimate_unless_near_the_goal_or_looping()
     obj = new.plan.object.matrices()
     np.testing.assert_allclose(obj[0], mid.matrix(box), atol=1e-9)
     np.testing.assert_allclose(obj[-1], goal.matrix(box), atol=1e-6)
+    # the palm keeps its place on the face (a sliding pad would drag the box sideways)
+    offset = plan_palm_offset_m(task.plan)
+    assert offset != 0.0 and plan_palm_offset_m(new.plan) == pytest.approx(offset, abs=1e-12)
     # within PUSH_REPLAN_STOP_M of the goal: keep the plan
     near = PlanarPose(goal.x_m - 0.8 * PUSH_REPLAN_STOP_M, goal.y_m, goal.yaw_rad, 0)
     assert repushed(task, near.matrix(box)) is None

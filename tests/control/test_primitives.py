@@ -30,9 +30,14 @@ from tacdex.control.primitives.push import (
     GENTLEST_RADIUS_M,
     LOOP_EXTRA_M,
     LOOP_FACTOR,
+    PAD_HALF_WIDTH_M,
+    PAD_MARGIN_M,
     RADIUS_STEPS,
     corner_friction_wrench,
+    pad_reaches,
+    plan_palm_offset_m,
     push_line_offset_m,
+    push_palm_offset_m,
 )
 from tacdex.control.primitives.trajectory import matrix_from_quat, quat_from_matrix
 from tacdex.errors import ConfigError
@@ -140,11 +145,54 @@ def test_push_plan_samples_and_palm_behind_the_box() -> None:
     np.testing.assert_allclose(plan.object.matrices()[-1], goal.matrix(BOX), atol=1e-6)
     rel = plan.palm_in_object(0)
     np.testing.assert_allclose(rel, np.repeat(rel[:1], len(plan), 0), atol=1e-9)
-    # palm on the -x face centre, z axis along body +x (into the box)
-    np.testing.assert_allclose(rel[0, :3, 3], [-BOX.size_m[0] / 2, 0.0, 0.0], atol=1e-12)
+    # palm on the -x face, across it where the path's turns need it, z axis along body +x
+    offset = push_palm_offset_m(path, BOX.size_m)
+    assert offset != 0.0 and plan_palm_offset_m(plan) == pytest.approx(offset, abs=1e-12)
+    np.testing.assert_allclose(rel[0, :3, 3], [-BOX.size_m[0] / 2, offset, 0.0], atol=1e-12)
     np.testing.assert_allclose(rel[0, :3, 2], [1.0, 0.0, 0.0], atol=1e-12)
+    # a given offset is kept (0: the face centre), one off the face is refused
+    centred = push_plan(BOX, start, goal, palm_offset_m=0.0).palm_in_object(0)
+    np.testing.assert_allclose(centred[0, :3, 3], [-BOX.size_m[0] / 2, 0.0, 0.0], atol=1e-12)
+    with pytest.raises(ConfigError):
+        push_plan(BOX, start, goal, palm_offset_m=BOX.size_m[1] / 2)
     with pytest.raises(ConfigError):
         push_plan(BOX, start, PlanarPose(0.4, 0.1, 0.0, 1))
+
+
+def test_push_palm_sits_where_the_turns_need_the_push_line() -> None:
+    size = BOX.size_m
+    limit = PAD_HALF_WIDTH_M - PAD_MARGIN_M
+    # a straight push needs no moment: the face centre
+    assert push_palm_offset_m(dubins_path((0, 0, 0), (0.2, 0, 0), 0.3), size) == 0.0
+    # turns one way only: the push line that turn needs (right of centre on a left turn),
+    # within the pad's reach of the centre line; the mirror image turns the other way
+    left = dubins_path((0, 0, 0), (0.3, 0.15, 1.0), 0.3)
+    assert left.word == "LSL" and min(left.segments_m[0], left.segments_m[2]) > 0
+    need = push_line_offset_m(size, 0.3)
+    assert -limit < need < 0
+    assert push_palm_offset_m(left, size) == pytest.approx(need, rel=1e-12)
+    right = dubins_path((0, 0, 0), (0.3, -0.15, -1.0), 0.3)
+    assert push_palm_offset_m(right, size) == pytest.approx(-need, rel=1e-12)
+    # tighter turns need more than the pad reaches: held inside it
+    tight = dubins_path((0, 0, 0), (0.3, 0.15, 1.0), 0.125)
+    assert push_line_offset_m(size, 0.125) < -limit
+    assert push_palm_offset_m(tight, size) == pytest.approx(-limit, rel=1e-12)
+    # an S-bend: the mean of its arcs' needs, weighted by their turn angles (by hand)
+    s_bend = dubins_path((0, 0, 0), (0.3, 0.02, 0.0), 0.3)
+    a1, _, a3 = s_bend.segments_m
+    assert s_bend.word in ("LSR", "RSL") and a1 > 0 and a3 > 0
+    sign = 1.0 if s_bend.word == "LSR" else -1.0
+    by_hand = sign * need * (a1 - a3) / (a1 + a3)
+    assert push_palm_offset_m(s_bend, size, 1.0, 0.0) == pytest.approx(by_hand, rel=1e-12)
+    # the pad reaches a turn's push line within its half-width of the palm's centre
+    assert pad_reaches(left, size, push_palm_offset_m(left, size))
+    tight_need = push_line_offset_m(size, 0.125)
+    assert not pad_reaches(tight, size, 0.0)
+    assert pad_reaches(tight, size, tight_need + 0.5 * PAD_HALF_WIDTH_M)
+    assert pad_reaches(dubins_path((0, 0, 0), (0.2, 0, 0), 0.3), size, 0.0)
+    for bad in ({"pad_half_width_m": 0.0}, {"margin_m": 2 * PAD_HALF_WIDTH_M}):
+        with pytest.raises(ConfigError):
+            push_palm_offset_m(left, size, **bad)
 
 
 def test_pull_plan_is_linear_plus_slerp() -> None:

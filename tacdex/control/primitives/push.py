@@ -5,11 +5,13 @@ built from the six words LSL, RSR, LSR, RSL, RLR, LRL; each candidate is integra
 form and kept only when it really ends at the goal, and the shortest is taken. The lab's
 port used a turning radius of 0.125 m and samples every 7.5 mm.
 
-The palm pushes the box's face opposite to its body +x axis (box heading = path heading),
-at the centre of that face; its z axis points along the heading into the box. A push takes
-the gentlest turns that reach the goal without looping back (:func:`push_path`): a palm
-centred on the face turns the box by moving its centre of pressure across the face, which
-a flat palm can do only up to half its width.
+The palm pushes the box's face opposite to its body +x axis (box heading = path heading);
+its z axis points along the heading into the box. A push takes the gentlest turns that
+reach the goal without looping back (:func:`push_path`), and the palm sits across the face
+where the path's turns need the push line (:func:`push_palm_offset_m`): a flat palm turns
+the box by moving its centre of pressure across the face, which it can do only up to half
+its width from its own centre, and a palm centred on the face left the contact on its rim
+while the box turned at 0.55-0.66 of the palm's rate (``benchmarks/push_trace.py``).
 Phases: 0 = pushing along the path.
 """
 
@@ -33,6 +35,12 @@ SAMPLE_STEP_M: float = 0.0075
 #: (20 mm for the palms' 40 mm pads); past that the contact rolls onto the palm's rim and the
 #: box turns less than the palm.
 GENTLEST_RADIUS_M: float = 0.3
+#: Half the width of the palms' gel pads across the pushed face (m): the farthest a flat palm
+#: can move its centre of pressure from its own centre.
+PAD_HALF_WIDTH_M: float = 0.02
+#: The palm's centre stays this far inside its pad's reach of the face centre (m), so the pad
+#: still covers the centre line and can push straight (see :func:`push_palm_offset_m`).
+PAD_MARGIN_M: float = 0.005
 #: Radii tried, geometrically spaced from the gentlest down to the turning radius.
 RADIUS_STEPS: int = 8
 #: A path longer than LOOP_FACTOR x the straight distance + LOOP_EXTRA_M loops back.
@@ -64,6 +72,75 @@ def push_line_offset_m(size_m: tuple[float, float, float], radius_m: float) -> f
     f_x, _, m_z = corner_friction_wrench(0.5 * size_m[0], 0.5 * size_m[1], 1.0 / radius_m)
     # the palm cancels the friction: a push -f_x along +x at (-a, p) has moment p f_x = -m_z
     return float(-m_z / f_x)
+
+
+def push_palm_offset_m(
+    path: DubinsPath,
+    size_m: tuple[float, float, float],
+    pad_half_width_m: float = PAD_HALF_WIDTH_M,
+    margin_m: float = PAD_MARGIN_M,
+) -> float:
+    """Where the palm's centre sits across the pushed face for ``path`` (m from the face
+    centre, along the box's lateral axis, + to the left of the heading).
+
+    ``size_m``: the box's extents along the heading, across it and up (m). Each arc of the
+    path needs the push line :func:`push_line_offset_m` off the face centre (to the right
+    on a left turn); the palm sits at the mean of those offsets weighted by the arcs' turn
+    angles, so its pad's reach (+- ``pad_half_width_m``) covers the dominant turns, and at
+    most ``pad_half_width_m - margin_m`` off centre, so it still covers the centre line
+    (straight pushing). A palm centred on the face reaches only +- ``pad_half_width_m``; past
+    that the contact stays on the pad's rim and the box turns less than the palm (traced by
+    ``benchmarks/push_trace.py``). The offset is fixed for the whole push: the pad sticks to
+    the face, a palm that slid across it would drag the box sideways.
+    """
+    if not (math.isfinite(pad_half_width_m) and pad_half_width_m > 0):
+        raise ConfigError("pad_half_width_m", pad_half_width_m, "a finite half-width > 0 m")
+    if not (math.isfinite(margin_m) and 0 <= margin_m <= pad_half_width_m):
+        raise ConfigError("margin_m", margin_m, f"in [0, {pad_half_width_m}] m")
+    need_left = push_line_offset_m(size_m, path.radius_m)  # < 0: right of the centre
+    turn = sum(seg for kind, seg in zip(path.word, path.segments_m, strict=True) if kind != "S")
+    if turn <= 0.0:
+        return 0.0
+    # all arcs share the radius, so arc lengths weigh them as their turn angles do
+    mean = sum(
+        seg * (need_left if kind == "L" else -need_left)
+        for kind, seg in zip(path.word, path.segments_m, strict=True)
+        if kind != "S"
+    )
+    limit = pad_half_width_m - margin_m
+    return float(np.clip(mean / turn, -limit, limit))
+
+
+def pad_reaches(
+    path: DubinsPath,
+    size_m: tuple[float, float, float],
+    palm_offset_m: float,
+    pad_half_width_m: float = PAD_HALF_WIDTH_M,
+) -> bool:
+    """Whether a palm ``palm_offset_m`` across the face (m, see :func:`push_palm_offset_m`)
+    reaches the push line every arc of ``path`` needs with its pad (+- ``pad_half_width_m``)
+    on a box of extents ``size_m`` (along the heading, across it, up; m)."""
+    need_left = push_line_offset_m(size_m, path.radius_m)
+    return all(
+        abs((need_left if kind == "L" else -need_left) - palm_offset_m) <= pad_half_width_m
+        for kind, seg in zip(path.word, path.segments_m, strict=True)
+        if kind != "S" and seg > 0.0
+    )
+
+
+def face_extents(box: Box, face: int) -> tuple[float, float, float]:
+    """The box's extents (m) along a push's heading, across it and up, resting on ``face``."""
+    e = np.abs(face_rotation(face)) @ np.asarray(box.size_m)
+    return float(e[0]), float(e[1]), float(e[2])
+
+
+def plan_palm_offset_m(plan: PrimitivePlan) -> float:
+    """The palm's offset across the pushed face in a :func:`push_plan` plan (m, + left of
+    the heading), measured at its first sample: re-plans keep it, so the pad does not slide."""
+    heading = plan.palms[0].rotations()[0][:, 2]  # the palm's z axis points along the heading
+    lateral = np.array([-heading[1], heading[0], 0.0])
+    d = plan.palms[0].positions_m[0] - plan.object.positions_m[0]
+    return float(d @ lateral / max(float(np.linalg.norm(lateral)), 1e-12))
 
 
 def _mod2pi(a: float) -> float:
@@ -210,9 +287,12 @@ def push_plan(
     radius_m: float = TURNING_RADIUS_M,
     step_m: float = SAMPLE_STEP_M,
     max_radius_m: float = GENTLEST_RADIUS_M,
+    palm_offset_m: float | None = None,
 ) -> PrimitivePlan:
     """Push the box from ``start`` to ``goal`` (same placement) along the Dubins path of
-    :func:`push_path` (turning radius between ``radius_m`` and ``max_radius_m``, m)."""
+    :func:`push_path` (turning radius between ``radius_m`` and ``max_radius_m``, m), the
+    palm ``palm_offset_m`` across the face from its centre (m, + left of the heading; None:
+    :func:`push_palm_offset_m` of the path)."""
     if start.face != goal.face:
         raise ConfigError(
             "goal.face", goal.face, f"the start face {start.face} (push keeps the placement)"
@@ -227,8 +307,12 @@ def push_plan(
     )
     samples = path.sample(step_m)
     # The heading is R_z(yaw) e_x; in the body it is R_face^T e_x for every yaw.
-    heading_body = face_rotation(start.face).T @ np.array([1.0, 0.0, 0.0])
-    half = 0.5 * float(np.abs(heading_body) @ np.asarray(box.size_m))
+    extents = face_extents(box, start.face)
+    half = 0.5 * extents[0]
+    if palm_offset_m is None:
+        palm_offset_m = push_palm_offset_m(path, extents)
+    elif not math.isfinite(palm_offset_m) or abs(palm_offset_m) >= 0.5 * extents[1]:
+        raise ConfigError("palm_offset_m", palm_offset_m, "a point on the face (m from centre)")
     obj_p, obj_r, palm_p, palm_r = [], [], [], []
     for x, y, th in samples:
         pose = PlanarPose(x, y, th, start.face)
@@ -236,7 +320,8 @@ def push_plan(
         heading = np.array([math.cos(th), math.sin(th), 0.0])
         obj_p.append(centre)
         obj_r.append(pose.rotation())
-        palm_p.append(centre - half * heading)
+        lateral = np.array([-math.sin(th), math.cos(th), 0.0])  # the face's +y direction
+        palm_p.append(centre - half * heading + palm_offset_m * lateral)
         palm_r.append(frame_from_z(heading, np.array([0.0, 0.0, 1.0])))
     obj = PoseTrajectory.from_matrices(np.array(obj_p), np.array(obj_r))
     palm = PoseTrajectory.from_matrices(np.array(palm_p), np.array(palm_r))
