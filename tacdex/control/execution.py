@@ -236,8 +236,13 @@ def repushed(task: Task, X_WO: np.ndarray) -> Task | None:
     keeping the palm's place across the face (:func:`plan_palm_offset_m`), or None near the
     goal, where the new path would loop (see ``PUSH_REPLAN_SLACK``) or where its turns need
     a push line beyond the pad's reach from there (:func:`pad_reaches`)."""
-    from tacdex.control.primitives import push_path, push_plan
-    from tacdex.control.primitives.push import face_extents, pad_reaches, plan_palm_offset_m
+    from tacdex.control.primitives import push_path
+    from tacdex.control.primitives.push import (
+        face_extents,
+        pad_reaches,
+        plan_palm_offset_m,
+        push_plan_along,
+    )
 
     start = located_start(X_WO, task.start.face)
     goal = task.goal
@@ -248,7 +253,7 @@ def repushed(task: Task, X_WO: np.ndarray) -> Task | None:
     way_path = push_path((start.x_m, start.y_m, start.yaw_rad), (goal.x_m, goal.y_m, goal.yaw_rad))
     if not pad_reaches(way_path, face_extents(task.box, start.face), offset):
         return None  # turns tighter than the palm, where it sits, can push the box round
-    plan = push_plan(task.box, start, goal, palm_offset_m=offset)
+    plan = push_plan_along(task.box, start.face, way_path, palm_offset_m=offset)
     path = plan.object.positions_m
     length = float(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1).sum())
     factor, extra = PUSH_REPLAN_SLACK

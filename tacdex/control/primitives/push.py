@@ -74,6 +74,19 @@ def push_line_offset_m(size_m: tuple[float, float, float], radius_m: float) -> f
     return float(-m_z / f_x)
 
 
+def _arc_push_lines(
+    path: DubinsPath, size_m: tuple[float, float, float]
+) -> list[tuple[float, float]]:
+    """(length m, push line m off the face centre) of each arc of ``path``: the line is to
+    the right of the centre (< 0) on a left turn (see :func:`push_line_offset_m`)."""
+    need_left = push_line_offset_m(size_m, path.radius_m)
+    return [
+        (seg, need_left if kind == "L" else -need_left)
+        for kind, seg in zip(path.word, path.segments_m, strict=True)
+        if kind != "S"
+    ]
+
+
 def push_palm_offset_m(
     path: DubinsPath,
     size_m: tuple[float, float, float],
@@ -97,16 +110,12 @@ def push_palm_offset_m(
         raise ConfigError("pad_half_width_m", pad_half_width_m, "a finite half-width > 0 m")
     if not (math.isfinite(margin_m) and 0 <= margin_m <= pad_half_width_m):
         raise ConfigError("margin_m", margin_m, f"in [0, {pad_half_width_m}] m")
-    need_left = push_line_offset_m(size_m, path.radius_m)  # < 0: right of the centre
-    turn = sum(seg for kind, seg in zip(path.word, path.segments_m, strict=True) if kind != "S")
+    arcs = _arc_push_lines(path, size_m)
+    turn = sum(seg for seg, _ in arcs)
     if turn <= 0.0:
         return 0.0
     # all arcs share the radius, so arc lengths weigh them as their turn angles do
-    mean = sum(
-        seg * (need_left if kind == "L" else -need_left)
-        for kind, seg in zip(path.word, path.segments_m, strict=True)
-        if kind != "S"
-    )
+    mean = sum(seg * need for seg, need in arcs)
     limit = pad_half_width_m - margin_m
     return float(np.clip(mean / turn, -limit, limit))
 
@@ -120,11 +129,10 @@ def pad_reaches(
     """Whether a palm ``palm_offset_m`` across the face (m, see :func:`push_palm_offset_m`)
     reaches the push line every arc of ``path`` needs with its pad (+- ``pad_half_width_m``)
     on a box of extents ``size_m`` (along the heading, across it, up; m)."""
-    need_left = push_line_offset_m(size_m, path.radius_m)
     return all(
-        abs((need_left if kind == "L" else -need_left) - palm_offset_m) <= pad_half_width_m
-        for kind, seg in zip(path.word, path.segments_m, strict=True)
-        if kind != "S" and seg > 0.0
+        abs(need - palm_offset_m) <= pad_half_width_m
+        for seg, need in _arc_push_lines(path, size_m)
+        if seg > 0.0
     )
 
 
@@ -297,17 +305,29 @@ def push_plan(
         raise ConfigError(
             "goal.face", goal.face, f"the start face {start.face} (push keeps the placement)"
         )
-    if not (math.isfinite(step_m) and step_m > 0):
-        raise ConfigError("step_m", step_m, "a finite step > 0 m")
     path = push_path(
         (start.x_m, start.y_m, start.yaw_rad),
         (goal.x_m, goal.y_m, goal.yaw_rad),
         radius_m,
         max_radius_m,
     )
+    return push_plan_along(box, start.face, path, step_m, palm_offset_m)
+
+
+def push_plan_along(
+    box: Box,
+    face: int,
+    path: DubinsPath,
+    step_m: float = SAMPLE_STEP_M,
+    palm_offset_m: float | None = None,
+) -> PrimitivePlan:
+    """The push plan of :func:`push_plan` along a given Dubins ``path`` of the box resting on
+    ``face``: samples every ``step_m`` (m), the palm ``palm_offset_m`` across the face."""
+    if not (math.isfinite(step_m) and step_m > 0):
+        raise ConfigError("step_m", step_m, "a finite step > 0 m")
     samples = path.sample(step_m)
     # The heading is R_z(yaw) e_x; in the body it is R_face^T e_x for every yaw.
-    extents = face_extents(box, start.face)
+    extents = face_extents(box, face)
     half = 0.5 * extents[0]
     if palm_offset_m is None:
         palm_offset_m = push_palm_offset_m(path, extents)
@@ -315,7 +335,7 @@ def push_plan(
         raise ConfigError("palm_offset_m", palm_offset_m, "a point on the face (m from centre)")
     obj_p, obj_r, palm_p, palm_r = [], [], [], []
     for x, y, th in samples:
-        pose = PlanarPose(x, y, th, start.face)
+        pose = PlanarPose(x, y, th, face)
         centre = pose.position(box)
         heading = np.array([math.cos(th), math.sin(th), 0.0])
         obj_p.append(centre)
