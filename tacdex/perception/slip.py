@@ -3,10 +3,14 @@
 By default (``SlipConfig.method = "learned"``) the evidence of the tests below, and of the
 growth test, is read frame by frame by a small recurrent classifier fitted on simulated
 episodes (:mod:`~tacdex.perception.slip_sequence`, a GRU over the features of
-:mod:`~tacdex.perception.slip_learned`, fitted by :mod:`~tacdex.perception.slip_fit`); on
-the held-out seeds 0-2 of ``tacdex eval`` it is right on 0.91-0.94 of the frames, against
-0.87-0.90 for the per-frame logistic model with its forward filter (still loadable as a
-:class:`~tacdex.perception.slip_learned.SlipModel`) and ~0.75 for the hand-set thresholds,
+:mod:`~tacdex.perception.slip_learned` and every contact marker's motion,
+:mod:`~tacdex.perception.slip_markers`, fitted by :mod:`~tacdex.perception.slip_fit`),
+which also estimates the share of the contact that slips (:attr:`SlipEstimate.slip_fraction`);
+on the held-out seeds 0-5 of ``tacdex eval`` it is right on 0.91-0.96 of the frames (mean
+0.932), against 0.91-0.95 (mean 0.923) for the same network over the frame features alone,
+0.87-0.90 (seeds 0-2) for the per-frame logistic model with its forward filter (still
+loadable as a :class:`~tacdex.perception.slip_learned.SlipModel`) and ~0.75 for the
+hand-set thresholds,
 which ``method = "rules"`` keeps.
 
 The rule-based tests, over a short window of frames (DESIGN.md §4):
@@ -56,6 +60,7 @@ from tacdex.perception.slip_learned import (
     SlipModel,
     frame_features,
 )
+from tacdex.perception.slip_markers import marker_features
 from tacdex.perception.slip_rigid import entering_fraction, fit_rigid_2d, robust_rigid
 from tacdex.perception.slip_rigid import rot as rot_matrix
 from tacdex.perception.slip_sequence import GRU_MODEL_PATH, SlipGRU, SlipGRUFilter
@@ -195,6 +200,8 @@ class SlipEstimate:
         flow_mean_px, flow_max_px: mean and largest marker displacement from the reference
             over the contact markers (px).
         displacement_px: M x 2 marker displacement field from the reference (px), or None.
+        slip_fraction: the classifier's estimate of the share of the contact area that
+            slips (0-1; NaN when the classifier has no such read-out).
     """
 
     state: SlipState
@@ -213,6 +220,7 @@ class SlipEstimate:
     displacement_px: np.ndarray | None = field(default=None, repr=False)
     features: np.ndarray | None = field(default=None, repr=False)
     probabilities: tuple[float, float, float] | None = None
+    slip_fraction: float = float("nan")
 
     def to_json(self) -> dict[str, object]:
         """Plain JSON values (the displacement field is summarised, not listed)."""
@@ -239,6 +247,9 @@ class SlipEstimate:
                 "partial": float(self.probabilities[1]),
                 "gross": float(self.probabilities[2]),
             },
+            "slip_fraction": None
+            if not math.isfinite(self.slip_fraction)
+            else float(self.slip_fraction),
         }
 
 
@@ -281,7 +292,9 @@ class SlipDetector:
 
     def use_filter(self, filt: SlipFilter | SlipGRUFilter | None) -> None:
         """Decide with ``filt`` (anything with ``reset()`` and ``update(features)`` returning
-        (state, belief, probabilities)), e.g. a recorder while fitting; None: the rules."""
+        (state, belief, probabilities)), e.g. a recorder while fitting; None: the rules.
+        A filter whose ``uses_markers`` is true is called ``update(features, rows)`` with the
+        contact markers' rows (:func:`~tacdex.perception.slip_markers.marker_features`)."""
         self._filter = filt
 
     def _forget_contact(self) -> None:
@@ -449,8 +462,15 @@ class SlipDetector:
         return est
 
     def _learned_features(
-        self, est: SlipEstimate, contact: ContactEstimate, track: MarkerTrack, inside: np.ndarray
-    ) -> np.ndarray:
+        self,
+        est: SlipEstimate,
+        contact: ContactEstimate,
+        track: MarkerTrack,
+        inside: np.ndarray,
+        with_markers: bool = False,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """This frame's :data:`FEATURES` and, when ``with_markers``, its contact markers'
+        rows (:func:`~tacdex.perception.slip_markers.marker_features`; else None)."""
         cfg = self.config
         cur = self._hist[-1].centroid
         if len(self._contact_start) < 4:
@@ -502,7 +522,8 @@ class SlipDetector:
         est.growth_fraction = growth
         if old is not None and imprint > 0:
             est.follow_ratio = float(x[FEATURE_INDEX["top_r"]])
-        return x
+        rows = marker_features(ref, now, prev, old, max(w, 1)) if with_markers else None
+        return x, rows
 
     def _learned(
         self,
@@ -513,8 +534,10 @@ class SlipDetector:
         inside: np.ndarray,
     ) -> SlipEstimate:
         """State from the fitted classifier over this frame's evidence, filtered causally."""
-        x = self._learned_features(est, contact, track, inside)
-        state, belief, p = filt.update(x)
+        wants = bool(getattr(filt, "uses_markers", False))
+        x, rows = self._learned_features(est, contact, track, inside, wants)
+        state, belief, p = filt.update(x, rows) if wants else filt.update(x)
+        est.slip_fraction = float(getattr(filt, "slip_fraction", math.nan))
         est.state = SlipState(state)
         quality = min(1.0, est.n_contact_markers / self.config.min_markers)
         est.confidence = float(belief * quality)

@@ -4,19 +4,30 @@ Renders the held-out-style scenarios of :func:`tacdex.perception.scenarios.sampl
 for the given seeds (keep them disjoint from the seeds ``tacdex eval`` reports: 0-99), runs
 the OpenCV estimator on every frame exactly as at run time (only images, reference and
 ``mm_per_px``), records each contact frame's slip features
-(:func:`~tacdex.perception.slip_learned.frame_features`) with the simulator's true slip
-state, and fits either the recurrent classifier
-(:class:`~tacdex.perception.slip_sequence.SlipGRU`, the default: Adam on the per-frame
-cross-entropy of whole contacts) or the per-frame multinomial logistic model
-(:class:`~tacdex.perception.slip_learned.SlipModel`, L2-regularised, L-BFGS).
+(:func:`~tacdex.perception.slip_learned.frame_features`), its contact markers' rows
+(:func:`~tacdex.perception.slip_markers.marker_features`) and the simulator's true slip
+state and slipping share, and fits one of:
+
+* ``gru`` (the default, :func:`fit_marker_gru`): the recurrent classifier
+  (:class:`~tacdex.perception.slip_sequence.SlipGRU`) with a per-marker encoder and a
+  slip-share read-out; Adam on the per-frame cross-entropy of whole contacts plus the
+  squared error of the share;
+* ``gru-frame`` (:func:`fit_gru`): the same network over the frame features only;
+* ``logistic`` (:func:`fit`): the per-frame multinomial logistic model
+  (:class:`~tacdex.perception.slip_learned.SlipModel`, L2-regularised, L-BFGS).
 
     python -m tacdex.perception.slip_fit                     # slip_gru.npz, seeds 100-165
     python -m tacdex.perception.slip_fit --model logistic --seeds 100-125   # slip_model.npz
 
-The shipped files were made with exactly those commands (about 5 min for the first on two
-cores). The GRU's settings (16 hidden units, 400 steps of 256 contacts) were chosen on
-seeds 118-125 with the rest for fitting: per-frame accuracy 0.93 there against 0.89 for the
-logistic model; larger networks or longer fits did not do better.
+The shipped files were made with exactly those commands (about 15 min for the first on two
+cores: 5 to render, 10 to fit on one thread). The settings were chosen on seeds 118-125 with
+the rest for fitting (per-frame accuracy of the network alone, no filter rule): the
+frame-feature GRU (16 units, 400 steps of 256 contacts) gave 0.921-0.932 over three
+initialisation seeds, the logistic model 0.89; the marker-reading GRU (32 units, encoder 32,
+1600 steps of 64 contacts, share weight 1) 0.931-0.944, but 0.930 without the share loss,
+and no better with a wider network (48 units, encoder 64) or a share weight of 3. Fed the
+simulator's true slipping share as an extra feature, the frame-feature GRU reaches 0.98
+(0.97 with 0.05 of noise on it): how well the markers tell the share is what limits it.
 """
 
 from __future__ import annotations
@@ -25,20 +36,28 @@ import argparse
 import json
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
 from tacdex.errors import ConfigError
 from tacdex.perception.slip_learned import FEATURES, MODEL_PATH, SlipModel, expand
+from tacdex.perception.slip_markers import MARKER_FEATURES
 from tacdex.perception.slip_sequence import GRU_MODEL_PATH, SlipGRU
+
+#: one seed's (features, states, contact numbers, its number of contacts, *further arrays)
+SeedPart = tuple
 
 
 class _Recorder:
-    """Stands in for the filter while fitting: keeps each frame's features, says stick,
-    and counts the contacts (a reset after a recorded frame starts a new one)."""
+    """Stands in for the filter while fitting: keeps each frame's features (and marker rows
+    when ``uses_markers``), says stick, and counts the contacts (a reset after a recorded
+    frame starts a new one)."""
 
-    def __init__(self) -> None:
+    def __init__(self, uses_markers: bool = False) -> None:
+        self.uses_markers = uses_markers
         self.last: np.ndarray | None = None
+        self.rows: np.ndarray | None = None
         self.contacts = 0
         self._recorded = False
 
@@ -48,16 +67,27 @@ class _Recorder:
             self.contacts += 1
             self._recorded = False
 
-    def update(self, x: np.ndarray) -> tuple[int, float, np.ndarray]:
+    def update(
+        self, x: np.ndarray, rows: np.ndarray | None = None
+    ) -> tuple[int, float, np.ndarray]:
         self.last = np.array(x, np.float64)
+        self.rows = rows
         self._recorded = True
         return 1, 1.0, np.array([1.0, 0.0, 0.0])
 
 
+def true_slip_fraction(contact_mask: np.ndarray, stick_mask: np.ndarray) -> float:
+    """The simulator's share of the contact area that slips (0 without contact)."""
+    n = int(np.count_nonzero(contact_mask))
+    return 0.0 if n == 0 else 1.0 - np.count_nonzero(stick_mask & contact_mask) / n
+
+
 def _collect_seed(
-    seed: int, n: int, frames: int, approach_frames: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """One seed's features, states, contact numbers (from 0) and its number of contacts."""
+    seed: int, n: int, frames: int, approach_frames: int, markers: bool = False
+) -> SeedPart:
+    """One seed's features, states, contact numbers (from 0) and its number of contacts;
+    with ``markers`` also the true slipping shares, the frames' marker rows (joined) and
+    their counts."""
     from tacdex.perception.estimator import OpenCVEstimator
     from tacdex.perception.evaluation import render_case
     from tacdex.perception.scenarios import sample_cases
@@ -66,10 +96,12 @@ def _collect_seed(
     xs: list[np.ndarray] = []
     ys: list[int] = []
     ids: list[int] = []
+    shares: list[float] = []
+    rows: list[np.ndarray] = []
     offset = 0
     for case in sample_cases(seed, n, frames, approach_frames):
         est = OpenCVEstimator(slip=SlipConfig(method="rules"))  # no shipped model needed
-        rec = _Recorder()
+        rec = _Recorder(markers)
         est.slip.use_filter(rec)
         est.reset()
         for f in render_case(case):
@@ -79,9 +111,47 @@ def _collect_seed(
                 xs.append(rec.last)
                 ys.append(int(f.slip_state))
                 ids.append(offset + rec.contacts)
+                if markers:
+                    shares.append(true_slip_fraction(f.contact_mask, f.stick_mask))
+                    rows.append(rec.rows)
         offset += rec.contacts + 1
     x = np.array(xs).reshape(-1, len(FEATURES))
-    return x, np.array(ys, np.int64), np.array(ids, np.int64), offset
+    part = (x, np.array(ys, np.int64), np.array(ids, np.int64), offset)
+    if not markers:
+        return part
+    joined = np.concatenate(rows) if rows else np.zeros((0, len(MARKER_FEATURES)), np.float32)
+    return (*part, np.array(shares), joined, np.array([len(r) for r in rows], np.int64))
+
+
+@dataclass
+class SlipSamples:
+    """Contact frames for fitting a slip classifier that reads the markers.
+
+    Attributes:
+        x: N x F frame features; y: (N,) true states 1-3; contacts: (N,) contact numbers.
+        fraction: (N,) the simulator's slipping share of the contact area (0-1).
+        marker_rows: (sum of the counts) x M marker rows, frame after frame.
+        marker_counts: (N,) rows per frame.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    contacts: np.ndarray
+    fraction: np.ndarray
+    marker_rows: np.ndarray
+    marker_counts: np.ndarray
+
+    def rows(self) -> list[np.ndarray]:
+        """The marker rows of each frame (N arrays of K_i x M)."""
+        return np.split(self.marker_rows, np.cumsum(self.marker_counts)[:-1])
+
+
+def collect_samples(
+    seeds: list[int], n: int = 20, frames: int = 30, approach_frames: int = 6, workers: int = 1
+) -> SlipSamples:
+    """:func:`collect` with every frame's marker rows and true slipping share."""
+    args = [(s, n, frames, approach_frames, True) for s in seeds]
+    return SlipSamples(*collect_seeds(_collect_seed, args, workers))
 
 
 def collect(
@@ -96,16 +166,14 @@ def collect(
     return collect_seeds(_collect_seed, [(s, n, frames, approach_frames) for s in seeds], workers)
 
 
-SeedPart = tuple[np.ndarray, np.ndarray, np.ndarray, int]
-
-
 def collect_seeds(
     collect_seed: Callable[..., SeedPart], args: list[tuple], workers: int = 1
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run ``collect_seed(*a)`` for every ``a`` in ``args`` (in ``workers`` processes when
     > 1; the result does not depend on their number) and join the parts: each returns
-    (features, states, contact numbers from 0, its number of contacts), and the joined
-    contact numbers stay distinct across parts."""
+    (features, states, contact numbers from 0, its number of contacts, then any further
+    per-frame arrays), and the joined contact numbers stay distinct across parts. Returns
+    (features, states, contact numbers, the further arrays joined)."""
     if workers > 1:
         from concurrent.futures import ProcessPoolExecutor
 
@@ -118,17 +186,26 @@ def collect_seeds(
         np.concatenate([p[0] for p in parts]),
         np.concatenate([p[1] for p in parts]),
         np.concatenate([p[2] + o for p, o in zip(parts, offsets, strict=False)]),
+        *(np.concatenate([p[k] for p in parts]) for k in range(4, len(parts[0]))),
     )
 
 
-def sequence_accuracy(model: SlipGRU, x: np.ndarray, y: np.ndarray, contacts: np.ndarray) -> float:
+def sequence_accuracy(
+    model: SlipGRU,
+    x: np.ndarray,
+    y: np.ndarray,
+    contacts: np.ndarray,
+    rows: list[np.ndarray] | None = None,
+) -> float:
     """Share of frames whose most probable class (the network read contact by contact, no
-    filter rule) is the true state ``y`` (1-3)."""
-    right = [
-        np.sum(model.probabilities(x[r]).argmax(axis=1) + 1 == y[r])
-        for r in (contacts == c for c in np.unique(contacts))
-    ]
-    return float(np.sum(right) / len(y))
+    filter rule) is the true state ``y`` (1-3); ``rows``: each frame's marker rows, for a
+    network that reads them."""
+    right = 0
+    for c in np.unique(contacts):
+        r = np.flatnonzero(contacts == c)
+        p = model.probabilities(x[r], None if rows is None else [rows[i] for i in r])
+        right += int(np.sum(p.argmax(axis=1) + 1 == y[r]))
+    return right / len(y)
 
 
 def fit(
@@ -252,6 +329,121 @@ def fit_gru(
     )
 
 
+def fit_marker_gru(
+    samples: SlipSamples,
+    hidden: int = 32,
+    encoder: int = 32,
+    iterations: int = 1600,
+    seed: int = 0,
+    lr: float = 3e-3,
+    weight_decay: float = 1e-4,
+    batch: int = 64,
+    aux: float = 1.0,
+) -> SlipGRU:
+    """Fit the recurrent classifier with a marker encoder and a slip-share read-out.
+
+    As :func:`fit_gru`, with each frame's marker rows (``samples.marker_rows``) through a
+    two-layer ReLU encoder of width ``encoder`` whose mean and max over the markers join
+    the frame features; the loss adds ``aux`` x 10 x the mean squared error of the
+    estimated slipping share against ``samples.fraction``. Adam with a cosine-decayed step
+    over ``iterations`` mini-batches of ``batch`` contacts drawn with ``seed``; one CPU
+    thread, float32, so the same data and seed give the same weights.
+    """
+    import torch
+
+    x, y, contacts = samples.x, samples.y, samples.contacts
+    n = len(x)
+    if n == 0 or not (
+        y.shape[0] == contacts.shape[0] == samples.fraction.shape[0] == n
+        and samples.marker_counts.shape[0] == n
+        and samples.marker_rows.shape == (int(samples.marker_counts.sum()), len(MARKER_FEATURES))
+    ):
+        raise ConfigError("samples", x.shape, "one state, share and marker count per frame")
+    for name, v in (("hidden", hidden), ("encoder", encoder)):
+        if not (isinstance(v, int) and v >= 1):
+            raise ConfigError(name, v, "an integer >= 1")
+    m = len(MARKER_FEATURES)
+    mean, std = x.mean(axis=0), x.std(axis=0) + 1e-6
+    k_max = max(1, int(samples.marker_counts.max()))
+    rows = np.zeros((n + 1, k_max, m), np.float32)  # frame n: the padding of short contacts
+    valid = np.zeros((n + 1, k_max, 1), np.float32)
+    for i, r in enumerate(samples.rows()):
+        rows[i, : len(r)] = r
+        valid[i, : len(r)] = 1.0
+    feats = np.zeros((n + 1, x.shape[1]), np.float32)
+    feats[:n] = (x - mean) / std
+    runs = [np.flatnonzero(contacts == c) for c in np.unique(contacts)]
+    index = np.full((len(runs), max(len(r) for r in runs)), n)
+    for i, r in enumerate(runs):
+        index[i, : len(r)] = r
+    states = np.append(y - 1, -1)
+    shares = np.append(samples.fraction, 0.0).astype(np.float32)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        gen = torch.Generator().manual_seed(seed)
+        torch.manual_seed(seed)
+        enc = torch.nn.Sequential(
+            torch.nn.Linear(m, encoder),
+            torch.nn.ReLU(),
+            torch.nn.Linear(encoder, encoder),
+            torch.nn.ReLU(),
+        )
+        inp = torch.nn.Linear(x.shape[1] + 2 * encoder, hidden)
+        gru = torch.nn.GRU(hidden, hidden, batch_first=True)
+        out = torch.nn.Linear(2 * hidden, 4)  # stick, partial, gross logits; share logit
+        params = [*enc.parameters(), *inp.parameters(), *gru.parameters(), *out.parameters()]
+        opt = torch.optim.Adam(params, lr=lr, weight_decay=weight_decay)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, iterations)
+        t_rows, t_valid = torch.from_numpy(rows), torch.from_numpy(valid)
+        t_x, t_y = torch.from_numpy(feats), torch.from_numpy(states)
+        t_share, t_index = torch.from_numpy(shares), torch.from_numpy(index)
+        for _ in range(iterations):
+            idx = t_index[torch.randint(0, len(runs), (batch,), generator=gen)]
+            a = enc(t_rows[idx]) * t_valid[idx]  # B x L x K x E, 0 on padding
+            mean_a = a.sum(-2) / t_valid[idx].sum(-2).clamp(min=1.0)
+            u = torch.tanh(inp(torch.cat([t_x[idx], mean_a, a.amax(-2)], dim=-1)))
+            z, _ = gru(u)
+            o = out(torch.cat([z, u], dim=-1))
+            yy = t_y[idx]
+            loss = torch.nn.functional.cross_entropy(
+                o[..., :3].reshape(-1, 3), yy.reshape(-1), ignore_index=-1
+            )
+            if aux > 0:
+                keep = yy >= 0
+                err = torch.sigmoid(o[..., 3])[keep] - t_share[idx][keep]
+                loss = loss + aux * 10.0 * (err**2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+    finally:
+        torch.set_num_threads(threads)
+
+    def arr(t: torch.Tensor) -> np.ndarray:
+        return t.detach().numpy().astype(np.float64)
+
+    return SlipGRU(
+        features=FEATURES,
+        mean=mean,
+        std=std,
+        w_in=arr(inp.weight),
+        b_in=arr(inp.bias),
+        w_ih=arr(gru.weight_ih_l0),
+        b_ih=arr(gru.bias_ih_l0),
+        w_hh=arr(gru.weight_hh_l0),
+        b_hh=arr(gru.bias_hh_l0),
+        w_out=arr(out.weight[:3]),
+        b_out=arr(out.bias[:3]),
+        w_m1=arr(enc[0].weight),
+        b_m1=arr(enc[0].bias),
+        w_m2=arr(enc[2].weight),
+        b_m2=arr(enc[2].bias),
+        w_frac=arr(out.weight[3]),
+        b_frac=arr(out.bias[3:]),
+    )
+
+
 def _seeds(text: str) -> list[int]:
     """Seeds from ``"100-165"`` / ``"1,4,7-9"``; a :class:`ConfigError` names bad text."""
     out: list[int] = []
@@ -281,13 +473,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="processes rendering the seeds")
     ap.add_argument(
         "--model",
-        choices=("gru", "logistic"),
+        choices=("gru", "gru-frame", "logistic"),
         default="gru",
-        help="the recurrent classifier (default, slip_gru.npz) or the logistic one with its "
-        "forward filter (slip_model.npz)",
+        help="the recurrent classifier over the frame features and every contact marker "
+        "(default, slip_gru.npz), the same over the frame features only, or the logistic "
+        "one with its forward filter (slip_model.npz)",
     )
-    ap.add_argument("--hidden", type=int, default=16, help="gru: hidden units")
-    ap.add_argument("--iterations", type=int, default=400, help="gru: Adam steps")
+    ap.add_argument("--hidden", type=int, default=None, help="gru: hidden units (32; gru-frame 16)")
+    ap.add_argument("--encoder", type=int, default=32, help="gru: marker encoder width")
+    ap.add_argument(
+        "--iterations", type=int, default=None, help="gru: Adam steps (1600; gru-frame 400)"
+    )
+    ap.add_argument(
+        "--batch", type=int, default=None, help="gru: contacts per step (64; gru-frame 256)"
+    )
+    ap.add_argument("--aux", type=float, default=1.0, help="gru: weight of the slip-share loss")
     ap.add_argument("--seed", type=int, default=0, help="gru: initialisation and batch seed")
     ap.add_argument("--lam", type=float, default=1e-4, help="logistic: L2 weight")
     ap.add_argument("--stay", type=float, default=0.7, help="logistic filter: p(keep state)")
@@ -297,13 +497,32 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="output npz (default: the shipped file)")
     args = ap.parse_args(argv)
     seeds = checked_seeds(ap, args)
-    x, y, contacts = collect(seeds, args.n, workers=args.workers)
     if args.model == "gru":
+        samples = collect_samples(seeds, args.n, workers=args.workers)
         out = args.out or str(GRU_MODEL_PATH)
-        gru = fit_gru(x, y, contacts, args.hidden, args.iterations, args.seed)
+        gru = fit_marker_gru(
+            samples,
+            hidden=args.hidden or 32,
+            encoder=args.encoder,
+            iterations=args.iterations or 1600,
+            seed=args.seed,
+            batch=args.batch or 64,
+            aux=args.aux,
+        )
+        gru.save(out)
+        y = samples.y
+        accuracy = sequence_accuracy(gru, samples.x, y, samples.contacts, samples.rows())
+    elif args.model == "gru-frame":
+        x, y, contacts = collect(seeds, args.n, workers=args.workers)
+        out = args.out or str(GRU_MODEL_PATH)
+        gru = fit_gru(
+            x, y, contacts, args.hidden or 16, args.iterations or 400, args.seed,
+            batch=args.batch or 256,
+        )  # fmt: skip
         gru.save(out)
         accuracy = sequence_accuracy(gru, x, y, contacts)
     else:
+        x, y, contacts = collect(seeds, args.n, workers=args.workers)
         out = args.out or str(MODEL_PATH)
         model = fit(x, y, args.lam, args.stay, args.stick_belief)
         model.save(out)

@@ -17,10 +17,18 @@ The network (``hidden`` units: a tanh input layer, one GRU cell, a linear read-o
 GRU state and the input layer) is fitted with torch by
 :func:`tacdex.perception.slip_fit.fit_gru` and runs here in plain numpy (about 20 us per
 frame); its weights are plain arrays in an npz (``slip_gru.npz`` beside this module).
+
+Optionally (file format 2) the network also reads every contact marker's motion
+(:func:`~tacdex.perception.slip_markers.marker_features`): a two-layer ReLU encoder per
+marker, averaged and max-pooled over the markers, joins the frame features at the input
+layer, and a second read-out estimates the share of the contact area that slips (fitted on
+the simulator's stick mask). The OpenCV path's shipped network is of this kind; the CNN
+path's temporal head is not.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,12 +36,16 @@ import numpy as np
 
 from tacdex.errors import ConfigError
 from tacdex.perception.slip_learned import FEATURES
+from tacdex.perception.slip_markers import MARKER_FEATURES
 
 GRU_MODEL_PATH = Path(__file__).with_name("slip_gru.npz")
-#: file layout version of the npz written by :meth:`SlipGRU.save`
-GRU_FORMAT = 1
+#: file layout version of the npz written by :meth:`SlipGRU.save` (format 1, without the
+#: marker encoder, is still read)
+GRU_FORMAT = 2
 
 _ARRAYS = ("mean", "std", "w_in", "b_in", "w_ih", "b_ih", "w_hh", "b_hh", "w_out", "b_out")
+#: arrays of the optional marker encoder and slip-share read-out (format 2)
+_MARKER_ARRAYS = ("w_m1", "b_m1", "w_m2", "b_m2", "w_frac", "b_frac")
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -53,6 +65,12 @@ class SlipGRU:
             stick, partial, gross.
         features: the feature names the weights were fitted for (F of them); a consumer
             checks them with :meth:`expect` (default: the OpenCV path's slip features).
+        w_m1, b_m1, w_m2, b_m2: (E, M), (E,), (E, E), (E,) the per-marker encoder for the M
+            :data:`~tacdex.perception.slip_markers.MARKER_FEATURES` (None: no encoder); with
+            it ``w_in`` is (H, F + 2E): the frame features, then the mean and the max of
+            the encoded markers.
+        w_frac, b_frac: (2H,), (1,) read-out of the slipping share of the contact area
+            (a logit; None: not estimated).
     """
 
     mean: np.ndarray
@@ -66,15 +84,26 @@ class SlipGRU:
     w_out: np.ndarray
     b_out: np.ndarray
     features: tuple[str, ...] = FEATURES
+    w_m1: np.ndarray | None = None
+    b_m1: np.ndarray | None = None
+    w_m2: np.ndarray | None = None
+    b_m2: np.ndarray | None = None
+    w_frac: np.ndarray | None = None
+    b_frac: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not (len(self.features) >= 1 and all(isinstance(n, str) for n in self.features)):
             raise ConfigError("features", self.features, "a tuple of feature names")
-        f, h = len(self.features), self.hidden
+        enc = (self.w_m1, self.b_m1, self.w_m2, self.b_m2)
+        if any(a is None for a in enc) and not all(a is None for a in enc):
+            raise ConfigError("w_m1, b_m1, w_m2, b_m2", "some missing", "all four or none")
+        if (self.w_frac is None) != (self.b_frac is None):
+            raise ConfigError("w_frac, b_frac", "one missing", "both or none")
+        f, h, e = len(self.features), self.hidden, self.encoder
         want = {
             "mean": (f,),
             "std": (f,),
-            "w_in": (h, f),
+            "w_in": (h, f + 2 * e),
             "b_in": (h,),
             "w_ih": (3 * h, h),
             "b_ih": (3 * h,),
@@ -83,6 +112,11 @@ class SlipGRU:
             "w_out": (3, 2 * h),
             "b_out": (3,),
         }
+        if e:
+            m = len(MARKER_FEATURES)
+            want.update({"w_m1": (e, m), "b_m1": (e,), "w_m2": (e, e), "b_m2": (e,)})
+        if self.w_frac is not None:
+            want.update({"w_frac": (2 * h,), "b_frac": (1,)})
         for name, shape in want.items():
             a = getattr(self, name)
             if not isinstance(a, np.ndarray) or a.shape != shape:
@@ -105,10 +139,39 @@ class SlipGRU:
         """Number of hidden units H."""
         return int(np.shape(self.b_in)[0])
 
-    def step(self, x: np.ndarray, h: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """One frame: (p(stick, partial, gross), next hidden state) from features ``x`` (F,)
-        and the hidden state (H,; None at the first frame of a contact)."""
-        u = np.tanh(self.w_in @ ((np.asarray(x, np.float64) - self.mean) / self.std) + self.b_in)
+    @property
+    def encoder(self) -> int:
+        """Width E of the per-marker encoder (0: the network reads no markers)."""
+        return 0 if self.b_m1 is None else int(np.shape(self.b_m1)[0])
+
+    @property
+    def uses_markers(self) -> bool:
+        """Whether the network reads the contact markers' rows (:attr:`encoder` > 0)."""
+        return self.encoder > 0
+
+    def encode_markers(self, markers: np.ndarray | None) -> np.ndarray:
+        """(2E,) mean and max of the encoded rows of ``markers`` (K x M; zeros for none)."""
+        e = self.encoder
+        if markers is None or len(markers) == 0:
+            return np.zeros(2 * e)
+        m = np.asarray(markers, np.float64)
+        if m.ndim != 2 or m.shape[1] != len(MARKER_FEATURES):
+            raise ConfigError("markers", m.shape, f"K x {len(MARKER_FEATURES)} marker rows")
+        a = np.maximum(m @ self.w_m1.T + self.b_m1, 0.0)
+        a = np.maximum(a @ self.w_m2.T + self.b_m2, 0.0)
+        return np.concatenate([a.mean(axis=0), a.max(axis=0)])
+
+    def advance(
+        self, x: np.ndarray, h: np.ndarray | None, markers: np.ndarray | None = None
+    ) -> tuple[np.ndarray, float, np.ndarray]:
+        """One frame: (p(stick, partial, gross), the slipping share of the contact area (NaN
+        without that read-out), next hidden state) from features ``x`` (F,), the hidden
+        state (H,; None at the first frame of a contact) and, for a network with a marker
+        encoder, the frame's marker rows (K x M; None: no markers)."""
+        z_in = (np.asarray(x, np.float64) - self.mean) / self.std
+        if self.uses_markers:
+            z_in = np.concatenate([z_in, self.encode_markers(markers)])
+        u = np.tanh(self.w_in @ z_in + self.b_in)
         if h is None:
             h = np.zeros(self.hidden)
         H = self.hidden
@@ -118,16 +181,28 @@ class SlipGRU:
         z = _sigmoid(gi[H : 2 * H] + gh[H : 2 * H])
         n = np.tanh(gi[2 * H :] + r * gh[2 * H :])
         h = (1.0 - z) * n + z * h
-        s = self.w_out @ np.concatenate([h, u]) + self.b_out
+        hu = np.concatenate([h, u])
+        s = self.w_out @ hu + self.b_out
         p = np.exp(s - s.max())
-        return p / p.sum(), h
+        share = math.nan
+        if self.w_frac is not None:
+            share = float(_sigmoid(self.w_frac @ hu + self.b_frac[0]))
+        return p / p.sum(), share, h
 
-    def probabilities(self, xs: np.ndarray) -> np.ndarray:
-        """N x 3 p(stick, partial, gross) of the N frames ``xs`` (N x F) of one contact."""
+    def step(
+        self, x: np.ndarray, h: np.ndarray | None, markers: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One frame: (p(stick, partial, gross), next hidden state); see :meth:`advance`."""
+        p, _, h = self.advance(x, h, markers)
+        return p, h
+
+    def probabilities(self, xs: np.ndarray, markers: list[np.ndarray] | None = None) -> np.ndarray:
+        """N x 3 p(stick, partial, gross) of the N frames ``xs`` (N x F) of one contact
+        (``markers``: the frames' marker rows, for a network that reads them)."""
         h = None
         out = np.empty((len(xs), 3))
         for i, x in enumerate(np.asarray(xs, np.float64)):
-            out[i], h = self.step(x, h)
+            out[i], h = self.step(x, h, None if markers is None else markers[i])
         return out
 
     def filter(self, weights: tuple[float, float, float] | None = None) -> SlipGRUFilter:
@@ -143,7 +218,11 @@ class SlipGRU:
             tmp,
             format=np.int64(GRU_FORMAT),
             features=np.array(self.features),
-            **{k: getattr(self, k) for k in _ARRAYS},
+            **{
+                k: getattr(self, k)
+                for k in (*_ARRAYS, *_MARKER_ARRAYS)
+                if getattr(self, k) is not None
+            },
         )
         tmp.replace(path)
 
@@ -154,9 +233,10 @@ class SlipGRU:
             missing = [k for k in ("format", "features", *_ARRAYS) if k not in z.files]
             if missing:
                 raise ConfigError(str(path), f"missing arrays {missing}", "a SlipGRU npz")
-            if int(z["format"]) != GRU_FORMAT:
-                raise ConfigError(str(path), int(z["format"]), f"format {GRU_FORMAT}")
-            arrays = {k: np.array(z[k], np.float64) for k in _ARRAYS}
+            if int(z["format"]) not in (1, GRU_FORMAT):
+                raise ConfigError(str(path), int(z["format"]), f"format 1 or {GRU_FORMAT}")
+            names = [*_ARRAYS, *(k for k in _MARKER_ARRAYS if k in z.files)]
+            arrays = {k: np.array(z[k], np.float64) for k in names}
             return cls(features=tuple(str(s) for s in z["features"]), **arrays)
 
 
@@ -178,20 +258,35 @@ class SlipGRUFilter:
         self._w = w
         self._h: np.ndarray | None = None
         self._state = 1
+        #: the network's slipping share of the contact area at the last update (0-1; NaN
+        #: for a network without that read-out)
+        self.slip_fraction = math.nan
+
+    @property
+    def uses_markers(self) -> bool:
+        """Whether :meth:`update` wants the frame's marker rows."""
+        return self.model.uses_markers
 
     def reset(self) -> None:
         """Contact lost or a new episode: forget the contact's history."""
         self._h = None
         self._state = 1
+        self.slip_fraction = math.nan
 
-    def update(self, x: np.ndarray) -> tuple[int, float, np.ndarray]:
-        """Advance by one frame's features: (state 1-3, its probability, p of this frame).
+    def update(
+        self, x: np.ndarray, markers: np.ndarray | None = None
+    ) -> tuple[int, float, np.ndarray]:
+        """Advance by one frame's features (and marker rows, for a network that reads them):
+        (state 1-3, its probability, p of this frame).
 
-        Non-finite features are replaced by the training mean (no evidence)."""
+        Non-finite features are replaced by the training mean, non-finite marker values by
+        0 (no evidence)."""
         x = np.asarray(x, np.float64)
         if not np.all(np.isfinite(x)):
             x = np.where(np.isfinite(x), x, self.model.mean)
-        p, self._h = self.model.step(x, self._h)
+        if markers is not None and not np.all(np.isfinite(markers)):
+            markers = np.where(np.isfinite(markers), markers, 0.0)
+        p, self.slip_fraction, self._h = self.model.advance(x, self._h, markers)
         state = int(np.argmax(p * self._w)) + 1
         if state == 3 and self._state == 1:
             state, belief = 2, float(p[1] + p[2])
