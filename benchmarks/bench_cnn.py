@@ -30,6 +30,7 @@ from tacdex.perception.cnn.estimator import CNNEstimator
 from tacdex.perception.estimator import OpenCVEstimator
 from tacdex.perception.evaluation import line_errors, render_case
 from tacdex.perception.scenarios import sample_cases
+from tacdex.perception.slip import SlipConfig
 from tacdex.sim.frame import SlipState, TactileFrame
 
 
@@ -95,6 +96,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--n", type=int, default=20)
+    p.add_argument(
+        "--slip-network",
+        choices=["frame", "markers"],
+        default="frame",
+        help="the OpenCV path's slip network (SlipConfig.network)",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     cases = sample_cases(args.seed, args.n)
@@ -110,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     cnn = CNNEstimator()
     for name, eps in (("normal", normal), ("hard", hard)):
-        res = {"opencv": run(OpenCVEstimator(), eps), "cnn": run(cnn, eps)}
+        opencv = OpenCVEstimator(slip=SlipConfig(network=args.slip_network))
+        res = {"opencv": run(opencv, eps), "cnn": run(cnn, eps)}
         o, c = res["opencv"], res["cnn"]
         res["ratio_cnn_over_opencv"] = {
             "angle_median": _ratio(

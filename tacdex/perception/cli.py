@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -65,6 +66,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="hardest image randomisation: strong noise, uneven light, blur, JPEG, missing markers",
     )
+    e.add_argument(
+        "--slip-network",
+        choices=["frame", "markers"],
+        default="frame",
+        help="opencv: the slip network over the frame features (default) or the one that also "
+        "reads every contact marker",
+    )
     e.set_defaults(func=cmd_eval)
 
 
@@ -121,6 +129,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
             "type": e.contact.type,
             "slip": s.state.name.lower(),
             "slip_confidence": s.confidence,
+            "slip_fraction": s.slip_fraction if math.isfinite(s.slip_fraction) else None,
             "flow": {
                 "markers": None if e.markers is None else len(e.markers.ref_px),
                 "found": None if e.markers is None else int(e.markers.found.sum()),
@@ -180,6 +189,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise ConfigError("--seed", args.seed, "an integer >= 0")
     if args.frames < 2:
         raise ConfigError("--frames", args.frames, "an integer >= 2")
+    if args.slip_network != "frame" and args.estimator != "opencv":
+        raise ConfigError("--slip-network", args.slip_network, "'frame' with --estimator cnn")
     out = evaluate(
         args.seed,
         args.n,
@@ -187,6 +198,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         report=args.report,
         estimator=args.estimator,
         hard=args.hard,
+        slip_network=args.slip_network,
     )
     if args.json:
         print(json.dumps(out))

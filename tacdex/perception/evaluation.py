@@ -122,19 +122,22 @@ def evaluate(
     report: str | Path | None = None,
     estimator: str = "opencv",
     hard: bool = False,
+    slip_network: str = "frame",
 ) -> dict[str, object]:
     """Render ``n`` held-out episodes from ``seed``, run the estimators, return the metrics.
 
     The returned dict holds the ``tacdex eval --json`` fields; ``report`` writes a PNG.
     ``estimator`` picks the family (``opencv`` or ``cnn``); ``hard`` applies the hardest
     image randomisation (strong noise, uneven light, blur, JPEG, painted-out markers) to
-    every rendered frame, drawn from the same seed.
+    every rendered frame, drawn from the same seed. ``slip_network`` picks the OpenCV
+    path's slip network (``frame`` or ``markers``, see
+    :class:`~tacdex.perception.slip.SlipConfig`).
     """
     from tacdex.perception.cnn import load_estimator
 
     cases = sample_cases(seed, n, frames, approach_frames)
     acc = _Acc()
-    est = load_estimator(estimator)
+    est = load_estimator(estimator, slip_network)
     keep: list[list[TactileFrame]] = []
     for i, case in enumerate(cases):
         fr = render_case(case)
@@ -150,6 +153,7 @@ def evaluate(
     total = int(conf.sum())
     out: dict[str, object] = {
         "estimator": estimator,
+        "slip_network": slip_network if estimator == "opencv" else None,
         "hard": hard,
         "seed": seed,
         "episodes": n,

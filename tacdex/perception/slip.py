@@ -3,15 +3,13 @@
 By default (``SlipConfig.method = "learned"``) the evidence of the tests below, and of the
 growth test, is read frame by frame by a small recurrent classifier fitted on simulated
 episodes (:mod:`~tacdex.perception.slip_sequence`, a GRU over the features of
-:mod:`~tacdex.perception.slip_learned` and every contact marker's motion,
-:mod:`~tacdex.perception.slip_markers`, fitted by :mod:`~tacdex.perception.slip_fit`),
-which also estimates the share of the contact that slips (:attr:`SlipEstimate.slip_fraction`);
-on the held-out seeds 0-5 of ``tacdex eval`` it is right on 0.91-0.96 of the frames (mean
-0.932), against 0.91-0.95 (mean 0.923) for the same network over the frame features alone,
-0.87-0.90 (seeds 0-2) for the per-frame logistic model with its forward filter (still
-loadable as a :class:`~tacdex.perception.slip_learned.SlipModel`) and ~0.75 for the
-hand-set thresholds,
-which ``method = "rules"`` keeps.
+:mod:`~tacdex.perception.slip_learned`, fitted by :mod:`~tacdex.perception.slip_fit`); on
+the held-out seeds 0-5 of ``tacdex eval`` it is right on 0.91-0.95 of the frames (mean
+0.923), against 0.87-0.90 (seeds 0-2) for the per-frame logistic model with its forward
+filter (still loadable as a :class:`~tacdex.perception.slip_learned.SlipModel`) and ~0.75
+for the hand-set thresholds, which ``method = "rules"`` keeps. ``SlipConfig(network=
+"markers")`` reads every contact marker's motion too (:mod:`~tacdex.perception.slip_markers`)
+and estimates the slipping share of the contact; see :class:`SlipConfig`.
 
 The rule-based tests, over a short window of frames (DESIGN.md §4):
 
@@ -51,7 +49,7 @@ import numpy as np
 from tacdex.errors import ConfigError
 from tacdex.perception.contact import ContactEstimate
 from tacdex.perception.marker_growth import growth_fraction
-from tacdex.perception.markers import MarkerTrack
+from tacdex.perception.markers import MarkerTrack, grid_pitch_px
 from tacdex.perception.slip_learned import (
     FEATURE_INDEX,
     FEATURES,
@@ -63,26 +61,40 @@ from tacdex.perception.slip_learned import (
 from tacdex.perception.slip_markers import marker_features
 from tacdex.perception.slip_rigid import entering_fraction, fit_rigid_2d, robust_rigid
 from tacdex.perception.slip_rigid import rot as rot_matrix
-from tacdex.perception.slip_sequence import GRU_MODEL_PATH, SlipGRU, SlipGRUFilter
+from tacdex.perception.slip_sequence import (
+    GRU_MARKERS_PATH,
+    GRU_MODEL_PATH,
+    SlipGRU,
+    SlipGRUFilter,
+)
 from tacdex.sim.frame import SlipState
 
 __all__ = ["SlipConfig", "SlipDetector", "SlipEstimate", "default_model", "fit_rigid_2d"]
 
 #: a fitted slip classifier: the recurrent one or the logistic one with its forward filter
 SlipClassifier = SlipGRU | SlipModel
-_MODEL: SlipClassifier | None = None
+#: the shipped recurrent networks: over the frame features, and also over the markers
+SLIP_NETWORKS: tuple[str, ...] = ("frame", "markers")
+_MODELS: dict[str, SlipClassifier | None] = {}
 
 
-def default_model() -> SlipClassifier | None:
-    """The shipped slip classifier (loaded once): the recurrent :class:`SlipGRU`, else the
-    logistic :class:`SlipModel`, or None when neither file is there."""
-    global _MODEL
-    if _MODEL is None:
-        if GRU_MODEL_PATH.is_file():
-            _MODEL = SlipGRU.load(GRU_MODEL_PATH).expect(FEATURES)
+def default_model(network: str = "frame") -> SlipClassifier | None:
+    """A shipped slip classifier (loaded once): ``frame`` (the default) the recurrent
+    :class:`SlipGRU` over the frame features, else the logistic :class:`SlipModel`, or None
+    when neither file is there; ``markers`` the network that also reads every contact
+    marker (``slip_gru_markers.npz``)."""
+    if network not in SLIP_NETWORKS:
+        raise ConfigError("network", network, f"one of {list(SLIP_NETWORKS)}")
+    if network not in _MODELS:
+        model: SlipClassifier | None = None
+        if network == "markers":
+            model = SlipGRU.load(GRU_MARKERS_PATH).expect(FEATURES)
+        elif GRU_MODEL_PATH.is_file():
+            model = SlipGRU.load(GRU_MODEL_PATH).expect(FEATURES)
         elif MODEL_PATH.is_file():
-            _MODEL = SlipModel.load(MODEL_PATH)
-    return _MODEL
+            model = SlipModel.load(MODEL_PATH)
+        _MODELS[network] = model
+    return _MODELS[network]
 
 
 @dataclass(frozen=True)
@@ -129,6 +141,12 @@ class SlipConfig:
             ``rules``: the hand-set thresholds above. The learned path reads ``window``,
             ``residual_px``, ``follow_tolerance`` and ``confirm_frames``; the others apply to
             ``rules``.
+        network: which shipped network the learned path uses: ``frame`` (default) over
+            the frame features, or ``markers``, which also reads every contact marker and
+            estimates the slipping share (:attr:`SlipEstimate.slip_fraction`). ``markers``
+            is more accurate on ``tacdex eval`` (seeds 0-5: mean 0.931 against 0.923) but
+            made the tactile pivot worse (0.74 against 0.79 over the 100 trials of
+            ``tacdex trial``), so it is not the default.
     """
 
     window: int = 3
@@ -150,10 +168,13 @@ class SlipConfig:
     growth_ratio: float = 0.7
     growth_min_px: float = 1.0
     method: str = "learned"
+    network: str = "frame"
 
     def __post_init__(self) -> None:
         if self.method not in ("learned", "rules"):
             raise ConfigError("method", self.method, "'learned' or 'rules'")
+        if self.network not in SLIP_NETWORKS:
+            raise ConfigError("network", self.network, f"one of {list(SLIP_NETWORKS)}")
         if not (isinstance(self.window, int) and 1 <= self.window <= 30):
             raise ConfigError("window", self.window, "an integer in [1, 30]")
         if not (isinstance(self.max_window, int) and self.window <= self.max_window <= 60):
@@ -273,13 +294,15 @@ class SlipDetector:
         self._pending = SlipState.NONE
         self._count = 0
         if self.config.method == "learned":
-            model = model or default_model()
+            model = model or default_model(self.config.network)
         if isinstance(model, SlipGRU):
             model.expect(FEATURES)
         self._filter = model.filter() if model is not None else None
         self._contact_start: list[np.ndarray] = []
         self._moving = 0
         self._prev_follow: float | None = None
+        self._pitch_key: tuple[int, tuple[int, ...]] | None = None
+        self._pitch = 1.0
 
     def reset(self) -> None:
         """Forget the history (a new episode)."""
@@ -522,8 +545,19 @@ class SlipDetector:
         est.growth_fraction = growth
         if old is not None and imprint > 0:
             est.follow_ratio = float(x[FEATURE_INDEX["top_r"]])
-        rows = marker_features(ref, now, prev, old, max(w, 1)) if with_markers else None
+        rows = None
+        if with_markers:
+            rows = marker_features(ref, now, prev, old, max(w, 1), self._pitch_px(track))
         return x, rows
+
+    def _pitch_px(self, track: MarkerTrack) -> float:
+        """The reference grid's pitch (px), measured once per reference."""
+        ref = track.ref_px
+        key = (ref.ctypes.data, ref.shape)
+        if key != self._pitch_key:
+            self._pitch = grid_pitch_px(ref) if len(ref) >= 2 else 1.0
+            self._pitch_key = key
+        return self._pitch
 
     def _learned(
         self,

@@ -8,26 +8,29 @@ the OpenCV estimator on every frame exactly as at run time (only images, referen
 (:func:`~tacdex.perception.slip_markers.marker_features`) and the simulator's true slip
 state and slipping share, and fits one of:
 
-* ``gru`` (the default, :func:`fit_marker_gru`): the recurrent classifier
-  (:class:`~tacdex.perception.slip_sequence.SlipGRU`) with a per-marker encoder and a
-  slip-share read-out; Adam on the per-frame cross-entropy of whole contacts plus the
-  squared error of the share;
-* ``gru-frame`` (:func:`fit_gru`): the same network over the frame features only;
+* ``gru`` (the default, :func:`fit_gru`): the recurrent classifier
+  (:class:`~tacdex.perception.slip_sequence.SlipGRU`) over the frame features; Adam on the
+  per-frame cross-entropy of whole contacts;
+* ``gru-markers`` (:func:`fit_marker_gru`): the same network with a per-marker encoder and
+  a slip-share read-out, the squared error of the share added to the loss;
 * ``logistic`` (:func:`fit`): the per-frame multinomial logistic model
   (:class:`~tacdex.perception.slip_learned.SlipModel`, L2-regularised, L-BFGS).
 
     python -m tacdex.perception.slip_fit                     # slip_gru.npz, seeds 100-165
+    python -m tacdex.perception.slip_fit --model gru-markers # slip_gru_markers.npz, same seeds
     python -m tacdex.perception.slip_fit --model logistic --seeds 100-125   # slip_model.npz
 
-The shipped files were made with exactly those commands (about 15 min for the first on two
-cores: 5 to render, 10 to fit on one thread). The settings were chosen on seeds 118-125 with
-the rest for fitting (per-frame accuracy of the network alone, no filter rule): the
-frame-feature GRU (16 units, 400 steps of 256 contacts) gave 0.921-0.932 over three
-initialisation seeds, the logistic model 0.89; the marker-reading GRU (32 units, encoder 32,
-1600 steps of 64 contacts, share weight 1) 0.931-0.944, but 0.930 without the share loss,
-and no better with a wider network (48 units, encoder 64) or a share weight of 3. Fed the
-simulator's true slipping share as an extra feature, the frame-feature GRU reaches 0.98
-(0.97 with 0.05 of noise on it): how well the markers tell the share is what limits it.
+The shipped files were made with exactly those commands (about 5 min for the first on two
+cores, 13 for the second: 5 to render, 8 to fit on one thread). The settings were chosen on
+seeds 118-125 with the rest for fitting (per-frame accuracy of the network alone, no filter
+rule): the frame-feature GRU (16 units, 400 steps of 256 contacts) gave 0.921-0.932 over
+three initialisation seeds, the logistic model 0.89; the marker-reading GRU (32 units,
+encoder 32, 1600 steps of 64 contacts, share weight 1) 0.931-0.944 (rows then in fixed px
+units, within 10 % of the pitch units shipped, on these full-resolution frames), but 0.930
+without the share loss, and no better with a wider network (48 units, encoder 64) or a share
+weight of 3. Fed the simulator's true slipping share as an extra feature, the frame-feature
+GRU reaches 0.98 (0.97 with 0.05 of noise on it): how well the markers tell the share is
+what limits it.
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ import numpy as np
 from tacdex.errors import ConfigError
 from tacdex.perception.slip_learned import FEATURES, MODEL_PATH, SlipModel, expand
 from tacdex.perception.slip_markers import MARKER_FEATURES
-from tacdex.perception.slip_sequence import GRU_MODEL_PATH, SlipGRU
+from tacdex.perception.slip_sequence import GRU_MARKERS_PATH, GRU_MODEL_PATH, SlipGRU
 
 #: one seed's (features, states, contact numbers, its number of contacts, *further arrays)
 SeedPart = tuple
@@ -473,21 +476,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="processes rendering the seeds")
     ap.add_argument(
         "--model",
-        choices=("gru", "gru-frame", "logistic"),
+        choices=("gru", "gru-markers", "logistic"),
         default="gru",
-        help="the recurrent classifier over the frame features and every contact marker "
-        "(default, slip_gru.npz), the same over the frame features only, or the logistic "
-        "one with its forward filter (slip_model.npz)",
-    )
-    ap.add_argument("--hidden", type=int, default=None, help="gru: hidden units (32; gru-frame 16)")
-    ap.add_argument("--encoder", type=int, default=32, help="gru: marker encoder width")
-    ap.add_argument(
-        "--iterations", type=int, default=None, help="gru: Adam steps (1600; gru-frame 400)"
+        help="the recurrent classifier over the frame features (default, slip_gru.npz), the "
+        "same also over every contact marker (slip_gru_markers.npz), or the logistic one "
+        "with its forward filter (slip_model.npz)",
     )
     ap.add_argument(
-        "--batch", type=int, default=None, help="gru: contacts per step (64; gru-frame 256)"
+        "--hidden", type=int, default=None, help="gru: hidden units (16; gru-markers 32)"
     )
-    ap.add_argument("--aux", type=float, default=1.0, help="gru: weight of the slip-share loss")
+    ap.add_argument("--encoder", type=int, default=32, help="gru-markers: encoder width")
+    ap.add_argument(
+        "--iterations", type=int, default=None, help="gru: Adam steps (400; gru-markers 1600)"
+    )
+    ap.add_argument(
+        "--batch", type=int, default=None, help="gru: contacts per step (256; gru-markers 64)"
+    )
+    ap.add_argument(
+        "--aux", type=float, default=1.0, help="gru-markers: weight of the slip-share loss"
+    )
     ap.add_argument("--seed", type=int, default=0, help="gru: initialisation and batch seed")
     ap.add_argument("--lam", type=float, default=1e-4, help="logistic: L2 weight")
     ap.add_argument("--stay", type=float, default=0.7, help="logistic filter: p(keep state)")
@@ -497,9 +504,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="output npz (default: the shipped file)")
     args = ap.parse_args(argv)
     seeds = checked_seeds(ap, args)
-    if args.model == "gru":
+    if args.model == "gru-markers":
         samples = collect_samples(seeds, args.n, workers=args.workers)
-        out = args.out or str(GRU_MODEL_PATH)
+        out = args.out or str(GRU_MARKERS_PATH)
         gru = fit_marker_gru(
             samples,
             hidden=args.hidden or 32,
@@ -512,7 +519,7 @@ def main(argv: list[str] | None = None) -> int:
         gru.save(out)
         y = samples.y
         accuracy = sequence_accuracy(gru, samples.x, y, samples.contacts, samples.rows())
-    elif args.model == "gru-frame":
+    elif args.model == "gru":
         x, y, contacts = collect(seeds, args.n, workers=args.workers)
         out = args.out or str(GRU_MODEL_PATH)
         gru = fit_gru(

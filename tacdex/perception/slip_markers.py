@@ -7,16 +7,21 @@ though: a sticking marker keeps moving with the object while a slipping one stay
 (:class:`~tacdex.perception.slip_sequence.SlipGRU`, when fitted with a marker encoder) one row
 per contact marker, :data:`MARKER_FEATURES`:
 
-* its reference position relative to the markers' mean (``rel_*``, in units of 50 px),
-* its displacement from the reference (``dn_*``, units of 5 px), over the last frame
-  (``d1_*``, px) and per frame over the window (``dw_*``, px per frame),
+* its reference position relative to the markers' mean (``rel_*``, in units of 3 marker
+  pitches),
+* its displacement from the reference (``dn_*``, units of a third of the pitch), over the
+  last frame (``d1_*``) and per frame over the window (``dw_*``, both in units of a
+  fifteenth of the pitch),
 * its displacement over the largest one (``dn_rel``), and the same for the last frame
   (``d1_rel``).
 
 Vectors are written in the frame of the markers' mean displacement from the reference
-(``*_a`` along it, ``*_b`` across it), so the rows do not change when the whole contact is
-rotated or moved in the image: the classifier needs no examples of every direction. At most
-:data:`MAX_MARKERS` rows are kept, the most displaced markers.
+(``*_a`` along it, ``*_b`` across it), and lengths in units of the marker grid's pitch, so the
+rows do not change when the whole contact is rotated or moved in the image, nor with the
+image's resolution: the classifier needs no examples of every direction, and the palms'
+half-resolution sensors give it the rows a full-resolution one would (on a GelSlim 3.0 frame,
+pitch 15 px, the units are 45, 5 and 1 px). At most :data:`MAX_MARKERS` rows are kept, the
+most displaced markers.
 """
 
 from __future__ import annotations
@@ -39,8 +44,10 @@ MARKER_FEATURES: tuple[str, ...] = (
 )
 #: most marker rows per frame (the most displaced markers are kept)
 MAX_MARKERS = 128
-_REL_PX = 50.0
-_DN_PX = 5.0
+#: units of the rows, in marker pitches: positions, displacements, motions per frame
+_REL_PITCH = 3.0
+_DN_PITCH = 1.0 / 3.0
+_MOTION_PITCH = 1.0 / 15.0
 
 
 def marker_features(
@@ -49,6 +56,7 @@ def marker_features(
     prev: np.ndarray | None,
     old: np.ndarray | None,
     frames: int,
+    pitch_px: float,
 ) -> np.ndarray:
     """The :data:`MARKER_FEATURES` of one frame's contact markers, K x 10 float32.
 
@@ -57,6 +65,8 @@ def marker_features(
         prev: their positions one frame back, None on the first contact frame (no motion).
         old: their positions ``frames`` frames back, None on the first contact frame.
         frames: frames between ``old`` and ``now`` (>= 1).
+        pitch_px: the marker grid's pitch in this image (px, > 0), e.g.
+            :func:`~tacdex.perception.markers.grid_pitch_px` of the reference markers.
 
     Returns K = min(N, :data:`MAX_MARKERS`) rows, the most displaced markers first.
     """
@@ -66,6 +76,8 @@ def marker_features(
         raise ConfigError("markers", (ref.shape, now.shape), "two N x 2 arrays of one shape")
     if not (isinstance(frames, int) and frames >= 1):
         raise ConfigError("frames", frames, "an integer >= 1")
+    if not (np.isfinite(pitch_px) and pitch_px > 0):
+        raise ConfigError("pitch_px", pitch_px, "a finite marker pitch > 0 (px)")
     n = len(ref)
     if n == 0:
         return np.zeros((0, len(MARKER_FEATURES)), np.float32)
@@ -76,16 +88,17 @@ def marker_features(
     dw = (now - old) / frames
     s = dn.sum(axis=0)
     norm = float(np.hypot(s[0], s[1]))
-    a = s / norm if norm > 1e-3 else np.array([1.0, 0.0])
+    tiny = 1e-4 * pitch_px  # lengths below this count as none
+    a = s / norm if norm > tiny else np.array([1.0, 0.0])
     basis = np.array([a, [-a[1], a[0]]]).T  # columns: along, across
     mag = np.hypot(dn[:, 0], dn[:, 1])
     mag1 = np.hypot(d1[:, 0], d1[:, 1])
     out = np.empty((n, len(MARKER_FEATURES)))
-    out[:, 0:2] = (ref - ref.mean(axis=0)) @ basis / _REL_PX
-    out[:, 2:4] = dn @ basis / _DN_PX
-    out[:, 4:6] = d1 @ basis
-    out[:, 6:8] = dw @ basis
-    out[:, 8] = mag / (mag.max() + 1e-3)
-    out[:, 9] = mag1 / (mag1.max() + 1e-3)
+    out[:, 0:2] = (ref - ref.mean(axis=0)) @ basis / (_REL_PITCH * pitch_px)
+    out[:, 2:4] = dn @ basis / (_DN_PITCH * pitch_px)
+    out[:, 4:6] = d1 @ basis / (_MOTION_PITCH * pitch_px)
+    out[:, 6:8] = dw @ basis / (_MOTION_PITCH * pitch_px)
+    out[:, 8] = mag / (mag.max() + tiny)
+    out[:, 9] = mag1 / (mag1.max() + tiny)
     order = np.argsort(-mag, kind="stable")[:MAX_MARKERS]
     return out[order].astype(np.float32)

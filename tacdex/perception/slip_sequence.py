@@ -22,8 +22,9 @@ Optionally (file format 2) the network also reads every contact marker's motion
 (:func:`~tacdex.perception.slip_markers.marker_features`): a two-layer ReLU encoder per
 marker, averaged and max-pooled over the markers, joins the frame features at the input
 layer, and a second read-out estimates the share of the contact area that slips (fitted on
-the simulator's stick mask). The OpenCV path's shipped network is of this kind; the CNN
-path's temporal head is not.
+the simulator's stick mask). The OpenCV path ships one of each (``slip_gru.npz`` over the
+frame features, the default; ``slip_gru_markers.npz`` with the marker encoder); the CNN
+path's temporal head reads no markers.
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ from tacdex.perception.slip_learned import FEATURES
 from tacdex.perception.slip_markers import MARKER_FEATURES
 
 GRU_MODEL_PATH = Path(__file__).with_name("slip_gru.npz")
+#: the shipped network that also reads the contact markers (``SlipConfig(network="markers")``)
+GRU_MARKERS_PATH = Path(__file__).with_name("slip_gru_markers.npz")
 #: file layout version of the npz written by :meth:`SlipGRU.save` (format 1, without the
 #: marker encoder, is still read)
 GRU_FORMAT = 2

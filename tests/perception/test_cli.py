@@ -95,6 +95,8 @@ def test_estimate_sequence_and_calibration(tmp_path, capsys):
     assert code == 0 and len(rows) == len(frames)
     assert rows[-1]["contact"] and rows[-1]["slip"] in {"stick", "partial", "gross"}
     assert rows[-1]["flow"]["found"] > 500
+    # the slip share: null from the default slip network, which does not estimate it
+    assert all(r["slip_fraction"] is None for r in rows)
 
 
 def test_estimate_bad_input(tmp_path, capsys):
@@ -137,3 +139,14 @@ def test_eval_json(capsys, tmp_path):
     assert "fraction_detected_before_gross" in d["slip_lead_ms"]
     assert set(d["latency_ms"]) == {"markers", "contact", "slip"}
     assert (tmp_path / "r.png").stat().st_size > 1000
+    assert d["slip_network"] == "frame"
+    # the same set with the slip network that reads the markers: same frames and lines
+    code, out = _run(
+        ["eval", "--seed", "5", "--n", "2", "--frames", "8", "--json", "--slip-network", "markers"],
+        capsys,
+    )
+    m = json.loads(out)
+    assert code == 0 and m["slip_network"] == "markers" and m["frames"] == d["frames"]
+    assert m["line_angle_err_deg"] == d["line_angle_err_deg"]
+    with pytest.raises(TacdexError, match="slip-network"):
+        _run(["eval", "--estimator", "cnn", "--slip-network", "markers"], capsys)

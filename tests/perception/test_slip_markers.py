@@ -14,9 +14,10 @@ from tacdex.errors import ConfigError
 from tacdex.perception.slip_fit import SlipSamples, _Recorder, fit_marker_gru, true_slip_fraction
 from tacdex.perception.slip_learned import FEATURES
 from tacdex.perception.slip_markers import MARKER_FEATURES, MAX_MARKERS, marker_features
-from tacdex.perception.slip_sequence import GRU_FORMAT, GRU_MODEL_PATH, SlipGRU
+from tacdex.perception.slip_sequence import GRU_FORMAT, SlipGRU
 
 F, M = len(FEATURES), len(MARKER_FEATURES)
+PITCH = 15.0  # px, as on a GelSlim 3.0 frame
 
 
 def _contact(rng: np.random.Generator, n: int = 40):
@@ -30,15 +31,18 @@ def _contact(rng: np.random.Generator, n: int = 40):
 
 def test_rows_do_not_change_when_the_contact_is_rotated_or_moved():
     ref, now, prev, old = _contact(np.random.default_rng(0))
-    a = marker_features(ref, now, prev, old, 3)
+    a = marker_features(ref, now, prev, old, 3, PITCH)
     t = math.radians(37.0)
     R = np.array([[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]])
     shift = np.array([-41.0, 17.5])
-    b = marker_features(*(p @ R.T + shift for p in (ref, now, prev, old)), 3)
+    b = marker_features(*(p @ R.T + shift for p in (ref, now, prev, old)), 3, PITCH)
     np.testing.assert_allclose(a, b, atol=1e-5)
     perm = np.random.default_rng(1).permutation(len(ref))
-    c = marker_features(ref[perm], now[perm], prev[perm], old[perm], 3)
+    c = marker_features(ref[perm], now[perm], prev[perm], old[perm], 3, PITCH)
     np.testing.assert_allclose(a, c, atol=1e-6)  # rows come most displaced first
+    # half the resolution: every length and the pitch halve, the rows stay
+    d = marker_features(*(0.5 * p for p in (ref, now, prev, old)), 3, 0.5 * PITCH)
+    np.testing.assert_allclose(a, d, atol=1e-5)
 
 
 def test_rows_of_a_rigid_slide_with_one_marker_left_behind():
@@ -48,16 +52,16 @@ def test_rows_of_a_rigid_slide_with_one_marker_left_behind():
     prev = ref + 0.8 * d
     now[3] = ref[3] + 0.5 * d  # left behind: half the displacement, no recent motion
     prev[3] = now[3]
-    rows = marker_features(ref, now, prev, None, 2)
+    rows = marker_features(ref, now, prev, None, 2, PITCH)
     stuck, behind = rows[:3], rows[3]
-    np.testing.assert_allclose(stuck[:, 2], 1.0, atol=1e-6)  # |d| / 5 px along the slide
+    np.testing.assert_allclose(stuck[:, 2], 1.0, atol=1e-6)  # |d| / (pitch / 3) along it
     np.testing.assert_allclose(stuck[:, [3, 5, 7]], 0.0, atol=1e-6)  # nothing across it
-    np.testing.assert_allclose(stuck[:, 4], 1.0, atol=1e-6)  # 1 px in the last frame
+    np.testing.assert_allclose(stuck[:, 4], 1.0, atol=1e-6)  # pitch / 15 in the last frame
     np.testing.assert_allclose(stuck[:, 6], 0.0, atol=1e-6)  # no "old" frame: no motion
     np.testing.assert_allclose(behind[[2, 4, 8, 9]], [0.5, 0.0, 0.5, 0.0], atol=1e-3)
-    # positions relative to the markers' mean, in 50 px units, in the slide's frame
+    # positions relative to the markers' mean, in units of 3 pitches, in the slide's frame
     a = d / 5.0
-    rel = (ref[3] - ref.mean(axis=0)) / 50.0
+    rel = (ref[3] - ref.mean(axis=0)) / (3 * PITCH)
     np.testing.assert_allclose(behind[:2], [rel @ a, rel @ [-a[1], a[0]]], atol=1e-6)
 
 
@@ -67,14 +71,17 @@ def test_most_displaced_markers_are_kept_and_bad_input_is_named():
     ref = rng.uniform(0, 300, (n, 2))
     mags = np.arange(n, dtype=float) / 10.0
     now = ref + np.stack([mags, np.zeros(n)], axis=1)
-    rows = marker_features(ref, now, None, None, 1)
+    rows = marker_features(ref, now, None, None, 1, PITCH)
     assert rows.shape == (MAX_MARKERS, M) and rows.dtype == np.float32
-    np.testing.assert_allclose(rows[:, 2] * 5.0, mags[::-1][:MAX_MARKERS], atol=1e-4)
-    assert marker_features(np.zeros((0, 2)), np.zeros((0, 2)), None, None, 1).shape == (0, M)
+    np.testing.assert_allclose(rows[:, 2] * PITCH / 3, mags[::-1][:MAX_MARKERS], atol=1e-4)
+    empty = marker_features(np.zeros((0, 2)), np.zeros((0, 2)), None, None, 1, PITCH)
+    assert empty.shape == (0, M)
     with pytest.raises(ConfigError, match="markers"):
-        marker_features(ref, now[:5], None, None, 1)
+        marker_features(ref, now[:5], None, None, 1, PITCH)
     with pytest.raises(ConfigError, match="frames"):
-        marker_features(ref, now, None, None, 0)
+        marker_features(ref, now, None, None, 0, PITCH)
+    with pytest.raises(ConfigError, match="pitch_px"):
+        marker_features(ref, now, None, None, 1, 0.0)
 
 
 def _random_marker_gru(seed: int, hidden: int = 5, encoder: int = 6) -> SlipGRU:
@@ -153,7 +160,7 @@ def _marker_task(seed: int, contacts: int = 48, length: int = 12) -> SlipSamples
             stopped = rng.uniform(size=k) < share
             now = ref + 3.0
             prev = now - np.where(stopped[:, None], 0.0, 1.0)
-            r = marker_features(ref, now, prev, prev, 1)
+            r = marker_features(ref, now, prev, prev, 1, PITCH)
             xs.append(rng.normal(size=F))
             ys.append(1 + (share >= 0.3) + (share >= 0.8))
             ids.append(c)
@@ -226,6 +233,7 @@ def test_detector_gives_marker_rows_and_the_shipped_slip_share_follows_the_simul
     slip share tracks the simulator's on a slide it was not fitted on."""
     from tacdex.perception.estimator import OpenCVEstimator
     from tacdex.perception.slip import SlipConfig, default_model
+    from tacdex.perception.slip_sequence import GRU_MARKERS_PATH
 
     _, frames = box_edge_slide
     est = OpenCVEstimator(slip=SlipConfig(method="rules"))
@@ -240,10 +248,15 @@ def test_detector_gives_marker_rows_and_the_shipped_slip_share_follows_the_simul
             seen += 1
             assert rec.rows.ndim == 2 and rec.rows.shape[1] == M
     assert seen >= 5
-    model = default_model()
+    model = default_model("markers")
     assert isinstance(model, SlipGRU) and model.uses_markers
-    assert GRU_MODEL_PATH.stat().st_size < 100_000
-    est = OpenCVEstimator()
+    assert GRU_MARKERS_PATH.stat().st_size < 100_000
+    assert not default_model().uses_markers  # the default network reads the frame features
+    with pytest.raises(ConfigError, match="network"):
+        SlipConfig(network="pixels")
+    with pytest.raises(ConfigError, match="network"):
+        default_model("pixels")
+    est = OpenCVEstimator(slip=SlipConfig(network="markers"))
     est.reset()
     got, want = [], []
     for f in frames:

@@ -15,14 +15,15 @@ from __future__ import annotations
 from typing import Any
 
 
-def load_estimator(name: str) -> Any:
-    """A fresh estimator of family ``name``: ``"opencv"`` or ``"cnn"`` (shipped weights).
+def load_estimator(name: str, slip_network: str = "frame") -> Any:
+    """A fresh estimator of family ``name``: ``"opencv"`` or ``"cnn"`` (shipped weights);
+    ``slip_network`` picks the OpenCV path's slip network (``"frame"`` or ``"markers"``).
 
     Raises :class:`tacdex.errors.ConfigError` for another name.
     """
     from tacdex.perception.cnn.estimator import load_estimator as _load
 
-    return _load(name)
+    return _load(name, slip_network)
 
 
 __all__ = ["load_estimator"]
