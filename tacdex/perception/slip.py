@@ -301,7 +301,7 @@ class SlipDetector:
         self._contact_start: list[np.ndarray] = []
         self._moving = 0
         self._prev_follow: float | None = None
-        self._pitch_key: tuple[int, tuple[int, ...]] | None = None
+        self._pitch_key: tuple[tuple[int, ...], bytes] | None = None
         self._pitch = 1.0
 
     def reset(self) -> None:
@@ -551,9 +551,10 @@ class SlipDetector:
         return x, rows
 
     def _pitch_px(self, track: MarkerTrack) -> float:
-        """The reference grid's pitch (px), measured once per reference."""
+        """The reference grid's pitch (px), measured once per reference (a track holds a
+        fresh copy of it every frame, so the reference is recognised by its values)."""
         ref = track.ref_px
-        key = (ref.ctypes.data, ref.shape)
+        key = (ref.shape, ref[:: max(1, len(ref) // 16)].tobytes())
         if key != self._pitch_key:
             self._pitch = grid_pitch_px(ref) if len(ref) >= 2 else 1.0
             self._pitch_key = key
