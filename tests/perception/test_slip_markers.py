@@ -268,3 +268,20 @@ def test_detector_gives_marker_rows_and_the_shipped_slip_share_follows_the_simul
     assert np.all((got >= 0) & (got <= 1))
     assert np.mean(np.abs(got - want)) < 0.2
     assert np.corrcoef(got, want)[0, 1] > 0.8
+
+
+def test_the_marker_pitch_is_measured_once_per_reference(box_edge_slide, monkeypatch):
+    """Each frame's track holds a fresh copy of the reference; the pitch is not re-measured."""
+    import tacdex.perception.slip as slip_module
+    from tacdex.perception.estimator import OpenCVEstimator
+    from tacdex.perception.slip import SlipConfig
+
+    calls = []
+    real = slip_module.grid_pitch_px
+    monkeypatch.setattr(slip_module, "grid_pitch_px", lambda p: calls.append(1) or real(p))
+    _, frames = box_edge_slide
+    est = OpenCVEstimator(slip=SlipConfig(network="markers"))
+    est.reset()
+    for f in frames[:10]:
+        est.estimate(f)
+    assert len(calls) == 1
