@@ -40,6 +40,7 @@ import json
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -47,6 +48,9 @@ from tacdex.errors import ConfigError
 from tacdex.perception.slip_learned import FEATURES, MODEL_PATH, SlipModel, expand
 from tacdex.perception.slip_markers import MARKER_FEATURES
 from tacdex.perception.slip_sequence import GRU_MARKERS_PATH, GRU_MODEL_PATH, SlipGRU
+
+if TYPE_CHECKING:
+    import torch
 
 #: one seed's (features, states, contact numbers, its number of contacts, *further arrays)
 SeedPart = tuple
@@ -204,8 +208,7 @@ def sequence_accuracy(
     filter rule) is the true state ``y`` (1-3); ``rows``: each frame's marker rows, for a
     network that reads them."""
     right = 0
-    for c in np.unique(contacts):
-        r = np.flatnonzero(contacts == c)
+    for r in _contact_runs(contacts):
         p = model.probabilities(x[r], None if rows is None else [rows[i] for i in r])
         right += int(np.sum(p.argmax(axis=1) + 1 == y[r]))
     return right / len(y)
@@ -253,6 +256,44 @@ def fit(
     return SlipModel(mean, std, res.x.reshape(d, 3), np.maximum(prior, 1e-3), stay, stick_belief)
 
 
+def _contact_runs(contacts: np.ndarray) -> list[np.ndarray]:
+    """Row indices of each contact (one sequence per contact number, rows in order)."""
+    return [np.flatnonzero(contacts == c) for c in np.unique(contacts)]
+
+
+def _slip_gru(
+    features: tuple[str, ...],
+    mean: np.ndarray,
+    std: np.ndarray,
+    inp: torch.nn.Linear,
+    gru: torch.nn.GRU,
+    w_out: torch.Tensor,
+    b_out: torch.Tensor,
+    **extra: torch.Tensor,
+) -> SlipGRU:
+    """A :class:`SlipGRU` from fitted torch modules (input layer ``inp``, one-layer ``gru``),
+    the read-out weights ``w_out`` / ``b_out`` and any further named tensors (``extra``), all
+    as float64 arrays."""
+
+    def arr(t: torch.Tensor) -> np.ndarray:
+        return t.detach().numpy().astype(np.float64)
+
+    return SlipGRU(
+        features=features,
+        mean=mean,
+        std=std,
+        w_in=arr(inp.weight),
+        b_in=arr(inp.bias),
+        w_ih=arr(gru.weight_ih_l0),
+        b_ih=arr(gru.bias_ih_l0),
+        w_hh=arr(gru.weight_hh_l0),
+        b_hh=arr(gru.bias_hh_l0),
+        w_out=arr(w_out),
+        b_out=arr(b_out),
+        **{k: arr(v) for k, v in extra.items()},
+    )
+
+
 def fit_gru(
     x: np.ndarray,
     y: np.ndarray,
@@ -282,7 +323,7 @@ def fit_gru(
     if len(features) != x.shape[1]:
         raise ConfigError("features", features, f"{x.shape[1]} names, one per column of x")
     mean, std = x.mean(axis=0), x.std(axis=0) + 1e-6
-    runs = [np.flatnonzero(contacts == c) for c in np.unique(contacts)]
+    runs = _contact_runs(contacts)
     length = max(len(r) for r in runs)
     xb = np.zeros((len(runs), length, x.shape[1]), np.float32)
     yb = -np.ones((len(runs), length), np.int64)
@@ -314,22 +355,7 @@ def fit_gru(
     finally:
         torch.set_num_threads(threads)
 
-    def arr(t: torch.Tensor) -> np.ndarray:
-        return t.detach().numpy().astype(np.float64)
-
-    return SlipGRU(
-        features=tuple(features),
-        mean=mean,
-        std=std,
-        w_in=arr(inp.weight),
-        b_in=arr(inp.bias),
-        w_ih=arr(gru.weight_ih_l0),
-        b_ih=arr(gru.bias_ih_l0),
-        w_hh=arr(gru.weight_hh_l0),
-        b_hh=arr(gru.bias_hh_l0),
-        w_out=arr(out.weight),
-        b_out=arr(out.bias),
-    )
+    return _slip_gru(tuple(features), mean, std, inp, gru, out.weight, out.bias)
 
 
 def fit_marker_gru(
@@ -375,7 +401,7 @@ def fit_marker_gru(
         valid[i, : len(r)] = 1.0
     feats = np.zeros((n + 1, x.shape[1]), np.float32)
     feats[:n] = (x - mean) / std
-    runs = [np.flatnonzero(contacts == c) for c in np.unique(contacts)]
+    runs = _contact_runs(contacts)
     index = np.full((len(runs), max(len(r) for r in runs)), n)
     for i, r in enumerate(runs):
         index[i, : len(r)] = r
@@ -423,27 +449,20 @@ def fit_marker_gru(
     finally:
         torch.set_num_threads(threads)
 
-    def arr(t: torch.Tensor) -> np.ndarray:
-        return t.detach().numpy().astype(np.float64)
-
-    return SlipGRU(
-        features=FEATURES,
-        mean=mean,
-        std=std,
-        w_in=arr(inp.weight),
-        b_in=arr(inp.bias),
-        w_ih=arr(gru.weight_ih_l0),
-        b_ih=arr(gru.bias_ih_l0),
-        w_hh=arr(gru.weight_hh_l0),
-        b_hh=arr(gru.bias_hh_l0),
-        w_out=arr(out.weight[:3]),
-        b_out=arr(out.bias[:3]),
-        w_m1=arr(enc[0].weight),
-        b_m1=arr(enc[0].bias),
-        w_m2=arr(enc[2].weight),
-        b_m2=arr(enc[2].bias),
-        w_frac=arr(out.weight[3]),
-        b_frac=arr(out.bias[3:]),
+    return _slip_gru(
+        FEATURES,
+        mean,
+        std,
+        inp,
+        gru,
+        out.weight[:3],
+        out.bias[:3],
+        w_m1=enc[0].weight,
+        b_m1=enc[0].bias,
+        w_m2=enc[2].weight,
+        b_m2=enc[2].bias,
+        w_frac=out.weight[3],
+        b_frac=out.bias[3:],
     )
 
 
