@@ -156,8 +156,12 @@ def test_process_dataset_cnn_family_matches_frame_by_frame(dataset, tmp_path):
         assert json.loads(f.attrs["estimator"]) == "perception-cnn"
         est = f["estimates"]
         # equal up to float32 round-off: a batch of frames through the network is not
-        # bitwise the same as one frame at a time
-        np.testing.assert_allclose(est["line"][:], np.array(want_line), rtol=1e-6, atol=1e-9)
+        # bitwise the same as one frame at a time. float32 eps is ~1.2e-7 of the network's
+        # outputs (order one), so near-zero values need an absolute tolerance in each unit:
+        # 1e-6 rad for the angle, 1e-9 m for offset and length (millimetre-sized).
+        line, want = est["line"][:], np.array(want_line)
+        np.testing.assert_allclose(line[:, 0], want[:, 0], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(line[:, 1:], want[:, 1:], rtol=1e-6, atol=1e-9)
         np.testing.assert_array_equal(est["slip_state"][:], np.array(want_slip))
 
 
