@@ -237,12 +237,22 @@ class BeliefConfig:
         gain: fraction of the measured correction applied per frame, in (0, 1].
         edge_bias_m: how far the imprint's edge lies outside the true edge (m).
         max_angle_rad: larger edge rotations in one frame are rejected as outliers (rad).
+        settled_edges: edges a palm's belief must have used before ``settled_angle_rad``
+            applies to it.
+        settled_angle_rad: the outlier limit (rad) on the rotation a fitted edge asks of a
+            settled belief. A settled belief rides with a sticking contact, which turns the
+            box in the palm by well under a degree per frame; a fit that asks for more comes
+            from an imprint the palm is losing (breaking contact leaves a short, skewed
+            edge), and applying it would turn the belief, and the box's centre tens of mm
+            away with it.
     """
 
     gate_m: float = 0.012
     gain: float = 0.5
     edge_bias_m: float = 0.0
     max_angle_rad: float = math.radians(12.0)
+    settled_edges: int = 20
+    settled_angle_rad: float = math.radians(4.0)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.gate_m) and self.gate_m > 0):
@@ -253,6 +263,10 @@ class BeliefConfig:
             raise ConfigError("edge_bias_m", self.edge_bias_m, "|value| < 0.005 m")
         if not (0.0 < self.max_angle_rad < math.pi / 2):
             raise ConfigError("max_angle_rad", self.max_angle_rad, "(0, pi/2) rad")
+        if not (isinstance(self.settled_edges, int) and self.settled_edges >= 0):
+            raise ConfigError("settled_edges", self.settled_edges, "an integer >= 0")
+        if not (0.0 < self.settled_angle_rad <= self.max_angle_rad):
+            raise ConfigError("settled_angle_rad", self.settled_angle_rad, "(0, max_angle_rad]")
 
 
 class ObjectBelief:
@@ -277,6 +291,8 @@ class ObjectBelief:
         self.config = config or BeliefConfig()
         self.X_SO: list[np.ndarray | None] = [None] * n_palms
         self.edges_seen = [0] * n_palms
+        #: edge fits rejected as outliers, per palm (``BeliefConfig.settled_angle_rad``)
+        self.rejected = [0] * n_palms
 
     def init(self, palm: int, X_SO: np.ndarray) -> None:
         """Set palm ``palm``'s belief (pose of the box in its sensor frame, 4 x 4)."""
@@ -298,6 +314,8 @@ class ObjectBelief:
         pts = region_points_m(mask, m_per_px)
         lines = ransac_lines(pts)
         used = 0
+        settled = self.edges_seen[palm] >= self.config.settled_edges
+        max_dth = self.config.settled_angle_rad if settled else self.config.max_angle_rad
         for _ in range(2):  # two passes; edges are re-predicted after every correction
             edges = visible_edges(self.size_m, X, self.footprint_m)
             n_edges, stale = len(edges), False
@@ -317,6 +335,9 @@ class ObjectBelief:
                 c, d = fit
                 t = (seg[1] - seg[0]) / np.linalg.norm(seg[1] - seg[0])
                 dth = _wrap_line(math.atan2(d[1], d[0]) - math.atan2(t[1], t[0]))
+                if abs(dth) > max_dth:
+                    self.rejected[palm] += 1
+                    continue
                 g = self.config.gain
                 mid = 0.5 * (seg[0] + seg[1])
                 # rotate the belief by g * dth about the sensor normal through ``mid``

@@ -144,7 +144,9 @@ class TactileSensing:
             return ContactEstimate.lost()
         used = 0
         if update_belief:
+            rejected = self.belief.rejected[palm]
             used = self.belief.update(palm, est.contact.mask, frame.mm_per_px * 1e-3)
+            self.counts["edge_outliers"] += self.belief.rejected[palm] - rejected
             self.clock["belief"] = self.clock.get("belief", 0.0) + time.perf_counter() - c1
         X = self.belief.X_SO[palm]
         if used == 0 or X is None:

@@ -20,6 +20,7 @@ from tacdex.control.primitives import pull_plan
 from tacdex.control.setups import pull_setup
 from tacdex.control.tactile_loop import TactileSensing
 from tacdex.control.tasks import Task
+from tacdex.errors import ConfigError
 from tacdex.sim import Box as SimBox
 from tacdex.sim import GelSlimModel, ImageOptions
 from tacdex.sim.palm_world import PalmWorld, PalmWorldConfig, reduced_gelslim
@@ -132,6 +133,45 @@ def test_belief_recovers_a_corner_from_the_imprint():
     assert np.linalg.norm(X[:2, 3] - true[:2, 3]) < 0.5 * prior_err
     yaw = math.atan2(X[1, 0], X[0, 0])
     assert abs(yaw - math.radians(1.0)) < 0.5 * math.radians(4.0)
+
+
+def test_settled_belief_rejects_an_edge_fit_that_turns_it_too_far():
+    """A fresh belief takes a fit that turns it 6 deg (a prior yaw error); a settled one
+    (``settled_edges`` reached) refuses it as an outlier, counts it and stays put."""
+    from tacdex.control.object_belief import BeliefConfig
+    from tacdex.perception.estimator import OpenCVEstimator
+
+    cfg = reduced_gelslim(2)
+    model = GelSlimModel(cfg, ImageOptions(), seed=1)
+
+    def pose(yaw: float) -> np.ndarray:
+        X = np.eye(4)
+        c, s = math.cos(yaw), math.sin(yaw)
+        X[:2, :2] = [[c, -s], [s, c]]
+        X[:3, 3] = [-0.038, -0.066, BOX.size_m[2] / 2 - 6e-4]
+        return X
+
+    frame = model.render(BOX_SHAPE, pose(math.radians(1.0)), normal_force_n=3.0)
+    mask = OpenCVEstimator().estimate(frame).contact.mask
+    prior = pose(math.radians(-5.0))
+
+    def belief(settled_edges: int) -> ObjectBelief:
+        b = ObjectBelief(
+            BOX.size_m, cfg.footprint_m, 1, BeliefConfig(gain=1.0, settled_edges=settled_edges)
+        )
+        b.init(0, prior)
+        return b
+
+    fresh = belief(settled_edges=20)
+    assert fresh.update(0, mask, cfg.m_per_px) >= 1
+    yaw = math.atan2(fresh.X_SO[0][1, 0], fresh.X_SO[0][0, 0])
+    assert abs(yaw - math.radians(1.0)) < math.radians(1.5)  # turned by the fit's ~6 deg
+    settled = belief(settled_edges=0)
+    assert settled.update(0, mask, cfg.m_per_px) == 0
+    assert settled.rejected[0] >= 1
+    np.testing.assert_array_equal(settled.X_SO[0], prior)
+    with pytest.raises(ConfigError, match="settled_angle_rad"):
+        BeliefConfig(settled_angle_rad=math.radians(20.0))
 
 
 @pytest.mark.slow

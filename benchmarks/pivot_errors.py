@@ -1,0 +1,120 @@
+"""Where do tactile pivots miss? Per-trial final error split along and across the pivot axis.
+
+Runs trials ``--first`` .. ``--last - 1`` of the ``tacdex trial --primitive pivot`` protocol
+(seed ``--seed``, feedback ``--feedback``) and prints one JSON line per trial, then a summary
+line. Per trial, from the hook's frames (ground truth is used here for the analysis only;
+the loop never sees it):
+
+- ``tip_err_mm`` / ``axis_err_mm``: the box's final planar position minus the goal's, along
+  the tipping direction (start -> goal) and along the pivot axis (across it), in mm;
+- ``probe_tip_mm`` / ``probe_axis_mm``: the same split of the probing touch's located box
+  (its last estimate before it lets go) minus the true box then;
+- ``est_axis_jump_mm``: the largest one-frame jump of the estimate's axial error during
+  the pivot (the loop's correction acts on such a jump as if the box had moved);
+- the trial's outcome (``success``, ``pos_err_mm``, ``rot_err_deg``, ``dropped``).
+
+The summary counts the misses by their larger component (``axis``, ``tip``, ``rot``,
+``drop``).
+
+Usage: python benchmarks/pivot_errors.py [--first 0] [--last 40] [--seed 7]
+[--feedback tactile]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+
+
+def _split(d_xy: np.ndarray, tip: np.ndarray) -> tuple[float, float]:
+    """(along tip, along axis) components of a planar vector, mm."""
+    axis = np.array([-tip[1], tip[0]])
+    return round(float(d_xy @ tip) * 1e3, 2), round(float(d_xy @ axis) * 1e3, 2)
+
+
+def trial_errors(trial: int, seed: int, feedback: str, n: int) -> dict[str, object]:
+    """One trial's outcome and its error split (see the module docstring)."""
+    from tacdex.control.tasks import default_task
+    from tacdex.control.trials import TrialConfig, run_one
+
+    task = default_task("pivot")
+    tip = np.array([task.goal.x_m - task.start.x_m, task.goal.y_m - task.start.y_m])
+    tip /= np.linalg.norm(tip)
+    probe_last: dict[str, np.ndarray] = {}
+    axial: list[float] = []
+    last: dict[str, np.ndarray] = {}
+
+    def hook(d: dict) -> None:
+        truth, est = d["truth"], d["X_est"]
+        last["truth"] = truth
+        if len(d["X_WS"]) == 1:  # the probing touch (one palm)
+            if d["state"] in ("press", "execute"):
+                probe_last.update(est=est, truth=truth)
+        elif d["state"] == "execute":
+            axial.append(_split(est[:2, 3] - truth[:2, 3], tip)[1])
+
+    cfg = TrialConfig("pivot", n=n, feedback=feedback, seed=seed)
+    r = run_one("pivot", feedback, seed, cfg, trial, hook=hook)
+    goal = np.array([task.goal.x_m, task.goal.y_m])
+    tip_err, axis_err = _split(last["truth"][:2, 3] - goal, tip)
+    out: dict[str, object] = {
+        "trial": trial,
+        "success": bool(r.success),
+        "pos_err_mm": round(r.pos_err_m * 1e3, 2),
+        "rot_err_deg": round(math.degrees(r.rot_err_rad), 2),
+        "dropped": bool(r.dropped),
+        "tip_err_mm": tip_err,
+        "axis_err_mm": axis_err,
+    }
+    if probe_last:
+        p_tip, p_axis = _split(probe_last["est"][:2, 3] - probe_last["truth"][:2, 3], tip)
+        out.update(probe_tip_mm=p_tip, probe_axis_mm=p_axis)
+    if len(axial) > 1:
+        out["est_axis_jump_mm"] = round(float(np.max(np.abs(np.diff(axial)))), 2)
+    return out
+
+
+def miss_kind(row: dict[str, object]) -> str | None:
+    """Why a trial missed: ``drop``, ``rot`` (over 2 deg), or the larger of ``axis`` /
+    ``tip``; None for a success."""
+    if row["success"]:
+        return None
+    if row["dropped"]:
+        return "drop"
+    if float(row["pos_err_mm"]) <= 3.0:
+        return "rot"
+    return "axis" if abs(float(row["axis_err_mm"])) > abs(float(row["tip_err_mm"])) else "tip"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--first", type=int, default=0, help="first trial index")
+    ap.add_argument("--last", type=int, default=40, help="one past the last trial index")
+    ap.add_argument("--seed", type=int, default=7, help="protocol seed (as tacdex trial)")
+    ap.add_argument("--feedback", default="tactile", choices=("tactile", "none", "oracle"))
+    args = ap.parse_args()
+    if not 0 <= args.first < args.last:
+        ap.error("need 0 <= --first < --last")
+    rows = []
+    for k in range(args.first, args.last):
+        row = trial_errors(k, args.seed, args.feedback, args.last)
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    kinds = [miss_kind(r) for r in rows]
+    jumps = [float(r["est_axis_jump_mm"]) for r in rows if "est_axis_jump_mm" in r]
+    summary = {
+        "trials": len(rows),
+        "successes": sum(bool(r["success"]) for r in rows),
+        "misses": {k: kinds.count(k) for k in ("axis", "tip", "rot", "drop") if k in kinds},
+        "axis_err_mm_abs_median": round(float(np.median([abs(r["axis_err_mm"]) for r in rows])), 2),
+        "tip_err_mm_abs_median": round(float(np.median([abs(r["tip_err_mm"]) for r in rows])), 2),
+        "est_axis_jump_mm_median": round(float(np.median(jumps)), 2) if jumps else None,
+    }
+    print(json.dumps({"summary": summary}))
+
+
+if __name__ == "__main__":
+    main()
