@@ -6,10 +6,11 @@ belief predicts inside the camera's footprint are looked for in the estimated co
 region (:class:`tacdex.perception.contact.ContactEstimate` mask, never ground truth):
 straight lines are found in the region by RANSAC (:func:`ransac_lines`), each predicted edge
 is matched to a line of similar angle and position, the imprint's outer boundary along it is
-fitted (:func:`boundary_fit`), and the belief is rotated about the sensor normal and
-shifted along the edge normal so that its edge matches the fit. One edge observes two of the
-three in-plane degrees of freedom, a corner (two edges) all three. The world estimate is
-``X_WS (measured palm) @ X_SO``, fused over palms.
+fitted (:func:`boundary_fit`), and the belief is rotated about the sensor normal through
+the box's centre and shifted along the edge normal so that its edge matches the fit. One
+edge observes two of the three in-plane degrees of freedom (not where the box lies along
+it, which the rotation about the centre leaves as it was), a corner (two edges) all three.
+The world estimate is ``X_WS (measured palm) @ X_SO``, fused over palms.
 
 The gel's elastic skirt widens the imprint past the true edge by a fixed amount per sensor,
 ``edge_bias_m``; :func:`tacdex.control.tactile_loop.calibrate_edge_bias` measures it once
@@ -243,8 +244,7 @@ class BeliefConfig:
             settled belief. A settled belief rides with a sticking contact, which turns the
             box in the palm by well under a degree per frame; a fit that asks for more comes
             from an imprint the palm is losing (breaking contact leaves a short, skewed
-            edge), and applying it would turn the belief, and the box's centre tens of mm
-            away with it.
+            edge), and applying it would turn the belief by as much.
     """
 
     gate_m: float = 0.012
@@ -339,13 +339,15 @@ class ObjectBelief:
                     self.rejected[palm] += 1
                     continue
                 g = self.config.gain
-                mid = 0.5 * (seg[0] + seg[1])
-                # rotate the belief by g * dth about the sensor normal through ``mid``
+                # rotate the belief by g * dth about the sensor normal through the box's
+                # centre: one edge does not tell where the box lies along it, so a turn
+                # about the seen stretch would move the centre along the edge by the turn
+                # times their distance (a 1 deg fit error at 70 mm: 1.2 mm)
                 cg, sg = math.cos(g * dth), math.sin(g * dth)
                 r2 = np.array([[cg, -sg], [sg, cg]])
                 X = X.copy()
                 X[:2, :3] = r2 @ X[:2, :3]
-                X[:2, 3] = r2 @ (X[:2, 3] - mid) + mid
+                mid = r2 @ (0.5 * (seg[0] + seg[1]) - X[:2, 3]) + X[:2, 3]
                 # true edge = fitted imprint edge moved inwards by the skirt bias
                 n = np.array([-d[1], d[0]])
                 if n @ inward < 0:

@@ -174,6 +174,52 @@ def test_settled_belief_rejects_an_edge_fit_that_turns_it_too_far():
         BeliefConfig(settled_angle_rad=math.radians(20.0))
 
 
+def test_one_edge_corrects_yaw_and_offset_and_leaves_the_position_along_it():
+    """A single straight edge across the view observes the box's turn and its distance
+    from the sensor centre, not where the box lies along the edge: the belief takes the
+    first two from the imprint and keeps its own value of the third, instead of moving it
+    by the turn times the 72 mm from the seen edge to the box's centre."""
+    from tacdex.control.object_belief import BeliefConfig
+    from tacdex.control.tactile_loop import calibrate_edge_bias
+    from tacdex.perception.estimator import OpenCVEstimator
+
+    cfg = reduced_gelslim(2)
+    model = GelSlimModel(cfg, ImageOptions(), seed=1)
+
+    def pose(x: float, y: float, yaw: float) -> np.ndarray:
+        X = np.eye(4)
+        c, s = math.cos(yaw), math.sin(yaw)
+        X[:2, :2] = [[c, -s], [s, c]]
+        X[:3, 3] = [x, y, BOX.size_m[2] / 2 - 6e-4]
+        return X
+
+    half_y = BOX.size_m[1] / 2
+    true = pose(0.001, -half_y - 0.004, math.radians(1.5))
+    frame = model.render(BOX_SHAPE, true, normal_force_n=3.0)
+    mask = OpenCVEstimator().estimate(frame).contact.mask
+    prior = pose(0.003, -half_y - 0.006, math.radians(-1.5))
+    belief = ObjectBelief(
+        BOX.size_m,
+        cfg.footprint_m,
+        1,
+        BeliefConfig(gain=1.0, edge_bias_m=calibrate_edge_bias(cfg, ImageOptions())),
+    )
+    belief.init(0, prior)
+    assert len(visible_edges(BOX.size_m, prior, cfg.footprint_m)) == 1
+    for _ in range(3):
+        assert belief.update(0, mask, cfg.m_per_px) >= 1  # one edge, once per pass
+    X = belief.X_SO[0]
+    yaw = math.atan2(X[1, 0], X[0, 0])
+    assert abs(yaw - math.radians(1.5)) < math.radians(0.5)  # from a 3 deg error
+    t = np.array([math.cos(math.radians(1.5)), math.sin(math.radians(1.5))])  # along the edge
+    n = np.array([-t[1], t[0]])
+    # distance from the edge: measured, from 2 mm off to within the skirt calibration's
+    # residual at this press (0.4-0.5 mm)
+    assert abs((X[:2, 3] - true[:2, 3]) @ n) < 6e-4
+    # along the edge: unobserved, kept (a turn about the seen edge would move it ~3.7 mm)
+    assert abs((X[:2, 3] - prior[:2, 3]) @ t) < 2e-4
+
+
 @pytest.mark.slow
 def test_run_cli_json_fields_default_pull():
     from tacdex.control.run_cli import register
