@@ -25,7 +25,7 @@ from tacdex.control.primitives import (
     push_path,
     push_plan,
 )
-from tacdex.control.primitives.pivot import PIVOT_DIRECTIONS
+from tacdex.control.primitives.pivot import PIVOT_DIRECTIONS, pivot_direction
 from tacdex.control.primitives.push import (
     GENTLEST_RADIUS_M,
     LOOP_EXTRA_M,
@@ -289,26 +289,52 @@ def test_faces_names_and_ids() -> None:
         Box((0.09, 0.0, 0.05))
 
 
+@pytest.mark.parametrize("ahead", [0.008, -0.008])
 @pytest.mark.parametrize("direction", ["+x", "-y"])
-def test_pivot_onto_a_goal_slides_and_turns_the_edge_there(direction: str) -> None:
-    """With a goal, the box still turns about its bottom edge (which stays on the table
-    and keeps its length), starts at the start and ends exactly on the goal."""
+def test_pivot_onto_a_goal_pushes_ahead_then_turns_the_edge_there(
+    direction: str, ahead: float
+) -> None:
+    """With a goal, a goal further along the tipping direction than a pure pivot lands is
+    first reached by pushing the box flat on its face that far (phase 0, steps of at most
+    1 mm); then the box turns about its bottom edge (phase 1), which stays on the table,
+    keeps its length and slides the rest of the way (across, back, and the turn) in equal
+    steps; the plan starts at the start and ends exactly on the goal."""
     start = PlanarPose(0.05, 0.02, 0.4, 0)
     land = pivot_result(BOX, start, direction)
-    goal = PlanarPose(land.x_m + 0.008, land.y_m - 0.005, land.yaw_rad + 0.06, land.face)
+    d = pivot_direction(start, direction)[:2]
+    across = np.array([-d[1], d[0]])
+    x, y = np.array([land.x_m, land.y_m]) + ahead * d + 0.005 * across
+    goal = PlanarPose(float(x), float(y), land.yaw_rad + 0.06, land.face)
     plan = pivot_plan(BOX, start, direction, goal=goal)
     X = plan.object.matrices()
     np.testing.assert_allclose(X[0], start.matrix(BOX), atol=1e-9)
     np.testing.assert_allclose(X[-1], goal.matrix(BOX), atol=1e-9)
+    assert np.all(np.diff(plan.phase) >= 0) and set(plan.phase.tolist()) <= {0, 1}
     verts = np.array([_vertices(BOX, m) for m in X])
     assert verts[:, :, 2].min() >= -1e-9  # never through the table
-    on_edge = np.flatnonzero(np.all(np.abs(verts[:, :, 2]) < 1e-9, axis=0))
-    assert len(on_edge) == 2  # the same edge touches the table all along
-    length = np.linalg.norm(verts[:, on_edge[0]] - verts[:, on_edge[1]], axis=1)
+    push, turn = plan.phase == 0, plan.phase == 1
+    n_push = int(push.sum())
+    assert (n_push > 0) == (ahead > 0)  # only a goal ahead is pushed to first
+    if n_push:
+        # pushing: the whole bottom face on the table, straight ahead, at most 1 mm a step
+        assert np.all(np.count_nonzero(np.abs(verts[push, :, 2]) < 1e-9, axis=1) == 4)
+        moves = np.diff(X[: n_push + 1, :3, 3], axis=0)
+        assert np.linalg.norm(moves, axis=1).max() <= 1e-3 + 1e-12
+        np.testing.assert_allclose(moves[:, :2] @ across, 0.0, atol=1e-12)
+        assert np.all(moves[:, :2] @ d > 0.0)
+    # turning: the same edge touches the table all along, keeps its length, moves steadily
+    on_edge = np.flatnonzero(np.all(np.abs(verts[turn, :, 2]) < 1e-9, axis=0))
+    assert len(on_edge) == 2
+    length = np.linalg.norm(verts[turn][:, on_edge[0]] - verts[turn][:, on_edge[1]], axis=1)
     np.testing.assert_allclose(length, length[0], atol=1e-12)
-    # the edge moves steadily: equal steps from the start to the goal's edge
-    mid = verts[:, on_edge].mean(axis=1)
+    mid = verts[turn][:, on_edge].mean(axis=1)
     steps = np.linalg.norm(np.diff(mid, axis=0), axis=1)
     np.testing.assert_allclose(steps, steps.mean(), rtol=1e-6)
+    # the edge no longer moves ahead while it turns: the push did all of that
+    forward = float((mid[-1] - mid[0])[:2] @ d)
+    if ahead > 0:
+        assert forward == pytest.approx(0.0, abs=1e-9)
+    else:  # a goal behind: the edge slides back while it turns, as before
+        assert forward < -0.007
     with pytest.raises(ConfigError, match="goal"):
         pivot_plan(BOX, start, direction, goal=start)  # not on the face it lands on

@@ -5,7 +5,8 @@ Two palms ride a frame rotating about the pivot edge (as in the lab's port): pal
 the rear face (opposite the tipping direction) a quarter height above its centre, palm 1
 holds the top face a quarter width towards the pivot, i.e. nearly above the edge (the
 planar contact model of :func:`tacdex.control.setups.pivot_setup`).
-Phases: 0 = rotating.
+Phases: 0 = pushing the box ahead, flat on its face (with a goal further along the tipping
+direction than a pure pivot lands it), 1 = turning about the edge.
 """
 
 from __future__ import annotations
@@ -66,10 +67,14 @@ def pivot_plan(
 ) -> PrimitivePlan:
     """Pivot the box at ``start`` by 90 deg towards ``direction`` about its bottom edge.
 
-    ``goal`` (optional, on the face the pivot lands on): the edge also slides on the table
-    and turns about the vertical, in proportion to the angle turned, so the box lands on
-    ``goal`` rather than where a pure pivot puts it (:func:`pivot_result`): the palms drag
-    it and the table contact slips.
+    ``goal`` (optional, on the face the pivot lands on): the box lands on ``goal`` rather
+    than where a pure pivot puts it (:func:`pivot_result`). The part of that shift along the
+    tipping direction, when it is ahead, is made first (phase 0): the rear palm pushes the
+    box flat on its face, which it does reliably. The rest (across the tipping direction,
+    backwards, and the turn about the vertical) is made while the box turns (phase 1): the
+    edge slides on the table in proportion to the angle turned, the palms dragging it. (A
+    box made to move ahead while turning tends to fall onto its new face early, and the
+    rear palm, still sweeping its arc, then pushes it past the goal.)
     """
     if not (math.isfinite(angle_step_rad) and 0 < angle_step_rad <= math.pi / 4):
         raise ConfigError("angle_step_rad", angle_step_rad, "(0, pi/4] rad")
@@ -89,14 +94,21 @@ def pivot_plan(
         (c0 + 0.25 * depth * d + 0.5 * h * _UP, frame_from_z(-_UP, d)),
     ]
     n = 1 + math.ceil((math.pi / 2) / angle_step_rad - 1e-9)
-    angles = np.linspace(0.0, math.pi / 2, n)
+    # phase 0: the rear palm first pushes the box, flat on its face, along the tipping
+    # direction by the forward part of the shift (steps of at most 1 mm); phase 1: it turns
+    # about its edge, which slides the rest of the way and turns with the angle turned
+    ahead = max(float(shift @ d), 0.0) * d
+    m = 1 + math.ceil(float(np.linalg.norm(ahead)) / 1e-3)  # samples of the push
+    m = m if m > 1 else 0  # none without a goal ahead
+    steps = [(float(u), 0.0) for u in np.linspace(0.0, 1.0, m)[:-1]]
+    steps += [(1.0, float(a)) for a in np.linspace(0.0, math.pi / 2, n)]
     obj_p, obj_r = [], []
     palm_p: list[list[np.ndarray]] = [[], []]
     palm_r: list[list[np.ndarray]] = [[], []]
-    for a in angles:
-        f = float(a) / (math.pi / 2)
-        rot = rot_z(f * turn) @ axis_angle(axis, float(a))
-        edge = pivot + f * shift
+    for u, a in steps:
+        f = a / (math.pi / 2)
+        rot = rot_z(f * turn) @ axis_angle(axis, a)
+        edge = pivot + u * ahead + f * (shift - ahead)
         obj_p.append(edge + rot @ (c0 - pivot))
         obj_r.append(rot @ r0)
         for j, (p, r) in enumerate(palms0):
@@ -106,4 +118,5 @@ def pivot_plan(
     palms = tuple(
         PoseTrajectory.from_matrices(np.array(palm_p[j]), np.array(palm_r[j])) for j in range(2)
     )
-    return PrimitivePlan("pivot", obj, palms, np.zeros(n, dtype=np.int64))
+    phase = np.r_[np.zeros(max(m - 1, 0), np.int64), np.ones(n, np.int64)]
+    return PrimitivePlan("pivot", obj, palms, phase)
