@@ -11,10 +11,14 @@ the loop never sees it):
   (its last estimate before it lets go) minus the true box then;
 - ``est_axis_jump_mm``: the largest one-frame jump of the estimate's axial error during
   the pivot (the loop's correction acts on such a jump as if the box had moved);
+- ``shift_tip_mm``: how far along the tipping direction the goal lies past where a pure
+  pivot of the trial's true box from its true start lands (what the plan must add by
+  pushing or sliding the box: positive ahead, negative behind);
 - the trial's outcome (``success``, ``pos_err_mm``, ``rot_err_deg``, ``dropped``).
 
 The summary counts the misses by their larger component (``axis``, ``tip``, ``rot``,
-``drop``).
+``drop``), and trials and successes by ``shift_tip_mm`` (``behind``: under -3 mm, ``small``,
+``ahead``: over 3 mm).
 
 Usage: python benchmarks/pivot_errors.py [--first 0] [--last 40] [--seed 7]
 [--feedback tactile]
@@ -50,6 +54,8 @@ def trial_errors(trial: int, seed: int, feedback: str, n: int) -> dict[str, obje
     def hook(d: dict) -> None:
         truth, est = d["truth"], d["X_est"]
         last["truth"] = truth
+        last.setdefault("start", truth)
+        last.setdefault("size", np.asarray(d["size_m"], float))
         if len(d["X_WS"]) == 1:  # the probing touch (one palm)
             if d["state"] in ("press", "execute"):
                 probe_last.update(est=est, truth=truth)
@@ -74,7 +80,19 @@ def trial_errors(trial: int, seed: int, feedback: str, n: int) -> dict[str, obje
         out.update(probe_tip_mm=p_tip, probe_axis_mm=p_axis)
     if len(axial) > 1:
         out["est_axis_jump_mm"] = round(float(np.max(np.abs(np.diff(axial)))), 2)
+    out["shift_tip_mm"] = round(_shift_tip(task, last["start"], last["size"], tip) * 1e3, 2)
     return out
+
+
+def _shift_tip(task, X_WO: np.ndarray, size_m: np.ndarray, tip: np.ndarray) -> float:
+    """Goal minus a pure pivot's landing of the box (true start ``X_WO``, true size), along
+    ``tip`` (m)."""
+    from tacdex.control.placements import Box, PlanarPose
+    from tacdex.control.primitives.pivot import pivot_result
+
+    start = PlanarPose.from_rotation(float(X_WO[0, 3]), float(X_WO[1, 3]), X_WO[:3, :3])
+    land = pivot_result(Box(tuple(size_m), task.box.mass_kg), start, "+x")
+    return float(np.array([task.goal.x_m - land.x_m, task.goal.y_m - land.y_m]) @ tip)
 
 
 def miss_kind(row: dict[str, object]) -> str | None:
@@ -87,6 +105,15 @@ def miss_kind(row: dict[str, object]) -> str | None:
     if float(row["pos_err_mm"]) <= 3.0:
         return "rot"
     return "axis" if abs(float(row["axis_err_mm"])) > abs(float(row["tip_err_mm"])) else "tip"
+
+
+def _by_shift(rows: list[dict[str, object]]) -> dict[str, list[dict[str, object]]]:
+    """Trials split by ``shift_tip_mm``: ``behind`` (< -3 mm), ``small``, ``ahead`` (> 3)."""
+    out: dict[str, list[dict[str, object]]] = {"behind": [], "small": [], "ahead": []}
+    for r in rows:
+        v = float(r["shift_tip_mm"])
+        out["behind" if v < -3.0 else "ahead" if v > 3.0 else "small"].append(r)
+    return out
 
 
 def main() -> None:
@@ -112,6 +139,13 @@ def main() -> None:
         "axis_err_mm_abs_median": round(float(np.median([abs(r["axis_err_mm"]) for r in rows])), 2),
         "tip_err_mm_abs_median": round(float(np.median([abs(r["tip_err_mm"]) for r in rows])), 2),
         "est_axis_jump_mm_median": round(float(np.median(jumps)), 2) if jumps else None,
+        "by_shift": {
+            name: {
+                "trials": len(part),
+                "successes": sum(bool(r["success"]) for r in part),
+            }
+            for name, part in _by_shift(rows).items()
+        },
     }
     print(json.dumps({"summary": summary}))
 
