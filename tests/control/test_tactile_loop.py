@@ -97,20 +97,22 @@ def test_lost_contact_frame_holds_and_is_counted():
     assert ctrl.step([nan_est], [PlannedContact()]).status == "hold"
 
 
+def box_on_gel(x: float, y: float, yaw: float) -> np.ndarray:
+    """X_SO of the test box face-down on the gel, 0.6 mm pressed in, at (x, y) m, yaw rad."""
+    X = np.eye(4)
+    c, s = math.cos(yaw), math.sin(yaw)
+    X[:2, :2] = [[c, -s], [s, c]]
+    X[:3, 3] = [x, y, BOX.size_m[2] / 2 - 6e-4]
+    return X
+
+
 def test_belief_recovers_a_corner_from_the_imprint():
     cfg = reduced_gelslim(2)
     model = GelSlimModel(cfg, ImageOptions.noisy(), seed=1)
     from tacdex.control.tactile_loop import calibrate_edge_bias
     from tacdex.perception.estimator import OpenCVEstimator
 
-    def pose(x, y, yaw):
-        X = np.eye(4)
-        c, s = math.cos(yaw), math.sin(yaw)
-        X[:2, :2] = [[c, -s], [s, c]]
-        X[:3, 3] = [x, y, BOX.size_m[2] / 2 - 6e-4]
-        return X
-
-    true = pose(-0.038, -0.066, math.radians(1.0))
+    true = box_on_gel(-0.038, -0.066, math.radians(1.0))
     frame = model.render(BOX_SHAPE, true, normal_force_n=3.0)
     mask = OpenCVEstimator().estimate(frame).contact.mask
     assert len(ransac_lines(np.argwhere(mask)[:, ::-1] * cfg.m_per_px)) == 2
@@ -122,7 +124,7 @@ def test_belief_recovers_a_corner_from_the_imprint():
         1,
         BeliefConfig(gain=1.0, edge_bias_m=calibrate_edge_bias(cfg, ImageOptions())),
     )
-    prior = pose(-0.035, -0.069, math.radians(-3.0))
+    prior = box_on_gel(-0.035, -0.069, math.radians(-3.0))
     belief.init(0, prior)
     assert len(visible_edges(BOX.size_m, belief.X_SO[0], cfg.footprint_m)) == 2
     for _ in range(3):
@@ -145,11 +147,7 @@ def test_settled_belief_rejects_an_edge_fit_that_turns_it_too_far():
     model = GelSlimModel(cfg, ImageOptions(), seed=1)
 
     def pose(yaw: float) -> np.ndarray:
-        X = np.eye(4)
-        c, s = math.cos(yaw), math.sin(yaw)
-        X[:2, :2] = [[c, -s], [s, c]]
-        X[:3, 3] = [-0.038, -0.066, BOX.size_m[2] / 2 - 6e-4]
-        return X
+        return box_on_gel(-0.038, -0.066, yaw)
 
     frame = model.render(BOX_SHAPE, pose(math.radians(1.0)), normal_force_n=3.0)
     mask = OpenCVEstimator().estimate(frame).contact.mask
@@ -186,18 +184,11 @@ def test_one_edge_corrects_yaw_and_offset_and_leaves_the_position_along_it():
     cfg = reduced_gelslim(2)
     model = GelSlimModel(cfg, ImageOptions(), seed=1)
 
-    def pose(x: float, y: float, yaw: float) -> np.ndarray:
-        X = np.eye(4)
-        c, s = math.cos(yaw), math.sin(yaw)
-        X[:2, :2] = [[c, -s], [s, c]]
-        X[:3, 3] = [x, y, BOX.size_m[2] / 2 - 6e-4]
-        return X
-
     half_y = BOX.size_m[1] / 2
-    true = pose(0.001, -half_y - 0.004, math.radians(1.5))
+    true = box_on_gel(0.001, -half_y - 0.004, math.radians(1.5))
     frame = model.render(BOX_SHAPE, true, normal_force_n=3.0)
     mask = OpenCVEstimator().estimate(frame).contact.mask
-    prior = pose(0.003, -half_y - 0.006, math.radians(-1.5))
+    prior = box_on_gel(0.003, -half_y - 0.006, math.radians(-1.5))
     belief = ObjectBelief(
         BOX.size_m,
         cfg.footprint_m,
@@ -216,7 +207,7 @@ def test_one_edge_corrects_yaw_and_offset_and_leaves_the_position_along_it():
     # distance from the edge: measured, from 2 mm off to within the skirt calibration's
     # residual at this press (0.4-0.5 mm)
     assert abs((X[:2, 3] - true[:2, 3]) @ n) < 6e-4
-    # along the edge: unobserved, kept (a turn about the seen edge would move it ~3.7 mm)
+    # along the edge: unobserved, kept (the old turn about the seen edge moved it 3.5 mm)
     assert abs((X[:2, 3] - prior[:2, 3]) @ t) < 2e-4
 
 

@@ -98,9 +98,8 @@ def pivot_plan(
     # direction by the forward part of the shift (steps of at most 1 mm); phase 1: it turns
     # about its edge, which slides the rest of the way and turns with the angle turned
     ahead = max(float(shift @ d), 0.0) * d
-    m = 1 + math.ceil(float(np.linalg.norm(ahead)) / 1e-3)  # samples of the push
-    m = m if m > 1 else 0  # none without a goal ahead
-    steps = [(float(u), 0.0) for u in np.linspace(0.0, 1.0, m)[:-1]]
+    pushes = math.ceil(float(np.linalg.norm(ahead)) / 1e-3)  # none without a goal ahead
+    steps = [(float(u), 0.0) for u in np.linspace(0.0, 1.0, pushes + 1)[:-1]]
     steps += [(1.0, float(a)) for a in np.linspace(0.0, math.pi / 2, n)]
     obj_p, obj_r = [], []
     palm_p: list[list[np.ndarray]] = [[], []]
@@ -118,5 +117,5 @@ def pivot_plan(
     palms = tuple(
         PoseTrajectory.from_matrices(np.array(palm_p[j]), np.array(palm_r[j])) for j in range(2)
     )
-    phase = np.r_[np.zeros(max(m - 1, 0), np.int64), np.ones(n, np.int64)]
+    phase = np.r_[np.zeros(pushes, np.int64), np.ones(n, np.int64)]
     return PrimitivePlan("pivot", obj, palms, phase)
