@@ -20,8 +20,10 @@ The summary counts the misses by their larger component (``axis``, ``tip``, ``ro
 ``drop``), and trials and successes by ``shift_tip_mm`` (``behind``: under -3 mm, ``small``,
 ``ahead``: over 3 mm).
 
-Usage: python benchmarks/pivot_errors.py [--first 0] [--last 40] [--seed 7]
-[--feedback tactile]
+Usage: python benchmarks/pivot_errors.py [--first 0] [--last 40] [--trials I,J,...]
+[--seed 7] [--feedback tactile]; or ``--trial-log FILE`` (the stderr of ``tacdex trial
+--primitive pivot``): no trials run, each logged trial's outcome with its ``shift_tip_mm``
+(from its drawn box and start) and the ``by_shift`` summary.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 
 import numpy as np
 
@@ -116,18 +119,91 @@ def _by_shift(rows: list[dict[str, object]]) -> dict[str, list[dict[str, object]
     return out
 
 
+_LOG_LINE = re.compile(
+    r"trial (\d+)/\d+: success=(True|False) pos_err_mm=([\d.]+) rot_err_deg=([\d.]+)"
+    r" aborted=(True|False) dropped=(True|False)"
+)
+
+
+def log_rows(path: str, seed: int) -> list[dict[str, object]]:
+    """Per-trial rows from a ``tacdex trial --primitive pivot`` stderr log (its 1-based
+    "trial K/N" lines; trial numbers here count from 0), each with ``shift_tip_mm`` from
+    the trial's drawn box and start (the protocol's draws, without running the trial)."""
+    from tacdex.control.placements import Box
+    from tacdex.control.tasks import default_task
+    from tacdex.control.trials import TrialConfig, trial_world
+
+    task = default_task("pivot")
+    tip = np.array([task.goal.x_m - task.start.x_m, task.goal.y_m - task.start.y_m])
+    tip /= np.linalg.norm(tip)
+    rows = []
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            m = _LOG_LINE.match(line.strip())
+            if m is None:
+                continue
+            k = int(m[1]) - 1
+            base, start = trial_world("pivot", seed, TrialConfig("pivot", n=k + 1, seed=seed), k)
+            X_WO = start.matrix(Box(tuple(base.box_size_m), base.box_mass_kg))
+            shift = _shift_tip(task, X_WO, np.asarray(base.box_size_m, float), tip)
+            rows.append(
+                {
+                    "trial": k,
+                    "success": m[2] == "True",
+                    "pos_err_mm": float(m[3]),
+                    "rot_err_deg": float(m[4]),
+                    "aborted": m[5] == "True",
+                    "dropped": m[6] == "True",
+                    "shift_tip_mm": round(shift * 1e3, 2),
+                }
+            )
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--first", type=int, default=0, help="first trial index")
     ap.add_argument("--last", type=int, default=40, help="one past the last trial index")
     ap.add_argument("--seed", type=int, default=7, help="protocol seed (as tacdex trial)")
     ap.add_argument("--feedback", default="tactile", choices=("tactile", "none", "oracle"))
+    ap.add_argument(
+        "--trials", default=None, metavar="I,J,...", help="these trial indices instead of a range"
+    )
+    ap.add_argument(
+        "--trial-log",
+        default=None,
+        metavar="FILE",
+        help="split the trials of a `tacdex trial --primitive pivot` stderr log by shift "
+        "instead of running trials",
+    )
     args = ap.parse_args()
+    if args.trial_log is not None:
+        rows = log_rows(args.trial_log, args.seed)
+        if not rows:
+            ap.error(f"--trial-log: no 'trial K/N: ...' lines in {args.trial_log}")
+        for r in rows:
+            print(json.dumps(r))
+        missed = [r["trial"] for r in rows if not r["success"]]
+        split = {
+            name: {"trials": len(part), "successes": sum(bool(r["success"]) for r in part)}
+            for name, part in _by_shift(rows).items()
+        }
+        summary = {"trials": len(rows), "successes": len(rows) - len(missed), "missed": missed}
+        print(json.dumps({"summary": {**summary, "by_shift": split}}))
+        return
     if not 0 <= args.first < args.last:
         ap.error("need 0 <= --first < --last")
+    trials = range(args.first, args.last)
+    if args.trials is not None:
+        try:
+            trials = [int(v) for v in args.trials.split(",")]
+        except ValueError:
+            ap.error(f"--trials: expected comma-separated integers, got {args.trials!r}")
+        if not trials or min(trials) < 0:
+            ap.error("--trials: expected trial indices >= 0")
     rows = []
-    for k in range(args.first, args.last):
-        row = trial_errors(k, args.seed, args.feedback, args.last)
+    for k in trials:
+        row = trial_errors(k, args.seed, args.feedback, max(trials) + 1)
         rows.append(row)
         print(json.dumps(row), flush=True)
     kinds = [miss_kind(r) for r in rows]

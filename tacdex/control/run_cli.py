@@ -43,6 +43,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--feedback", choices=_MODES, default="tactile", help="feedback mode")
     t.add_argument("--seed", type=int, default=0, metavar="S", help="master seed")
     t.add_argument("--json", action="store_true", help="print the summary as JSON")
+    t.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="W",
+        help="processes to run the trials in (same results for any W; default 1)",
+    )
     t.set_defaults(func=_cmd_trial)
 
 
@@ -102,6 +109,6 @@ def _cmd_trial(args: argparse.Namespace) -> int:
             flush=True,
         )
 
-    summary, _ = run_trials(cfg, progress)
+    summary, _ = run_trials(cfg, progress, workers=args.workers)
     _print(summary, args.json)
     return 0

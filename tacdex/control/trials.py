@@ -81,7 +81,22 @@ def run_one(
     ``perturb`` None: the nominal box at the nominal start, clean images (``tacdex run``);
     otherwise trial ``trial`` of that protocol (``tacdex trial``).
     """
-    from tacdex.sim.palm_world import PalmWorld, PalmWorldConfig
+    from tacdex.control.placements import Box
+    from tacdex.sim.palm_world import PalmWorld
+
+    task = default_task(primitive)
+    base, start = trial_world(primitive, seed, perturb, trial)
+    true_box = Box(tuple(base.box_size_m), base.box_mass_kg)
+    with PalmWorld(base, X_WO=start.matrix(true_box)) as world:
+        world.step(24)  # let the box settle on the table
+        return execute(world, task, ExecutionConfig(feedback=feedback), hook=hook)
+
+
+def trial_world(primitive: str, seed: int = 0, perturb: TrialConfig | None = None, trial: int = 0):
+    """The world :func:`run_one` builds: (``PalmWorldConfig``, the box's true start
+    :class:`~tacdex.control.placements.PlanarPose`), drawn for trial ``trial`` of
+    ``perturb`` (the nominal box and start, clean images, when ``perturb`` is None)."""
+    from tacdex.sim.palm_world import PalmWorldConfig
 
     task = default_task(primitive)
     base = PalmWorldConfig(
@@ -104,12 +119,7 @@ def run_one(
             start.face,
         )
         base = _reseed(base, perturb.seed * 100003 + trial)
-    from tacdex.control.placements import Box
-
-    true_box = Box(tuple(base.box_size_m), base.box_mass_kg)
-    with PalmWorld(base, X_WO=start.matrix(true_box)) as world:
-        world.step(24)  # let the box settle on the table
-        return execute(world, task, ExecutionConfig(feedback=feedback), hook=hook)
+    return base, start
 
 
 def _reseed(cfg, seed: int):
@@ -145,16 +155,44 @@ def summarise(results: list[ExecutionResult]) -> dict[str, object]:
     }
 
 
+def _trial(config: TrialConfig, i: int) -> ExecutionResult:
+    """Trial ``i`` of ``config`` (a top-level function, for worker processes)."""
+    return run_one(config.primitive, config.feedback, config.seed, config, i)
+
+
 def run_trials(
-    config: TrialConfig, progress: Callable[[int, ExecutionResult], None] | None = None
+    config: TrialConfig,
+    progress: Callable[[int, ExecutionResult], None] | None = None,
+    workers: int = 1,
 ) -> tuple[dict[str, object], list[ExecutionResult]]:
-    """Run ``config.n`` randomised trials; returns (summary, per-trial results)."""
+    """Run ``config.n`` randomised trials; returns (summary, per-trial results).
+
+    ``workers`` > 1 runs them in that many processes (each loop on one core, as with one);
+    trial ``i`` draws from its own seed ``[seed, i]``, so the results are the same for any
+    number of workers. ``progress`` is called in trial order.
+    """
+    if not (isinstance(workers, int) and 1 <= workers <= 256):
+        raise ConfigError("workers", workers, "an integer in [1, 256]")
     results = []
-    for i in range(config.n):
-        r = run_one(config.primitive, config.feedback, config.seed, config, i)
-        results.append(r)
-        if progress is not None:
-            progress(i, r)
+    if workers == 1:
+        done = (_trial(config, i) for i in range(config.n))
+        pool = None
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        pool = ProcessPoolExecutor(
+            min(workers, config.n), mp_context=multiprocessing.get_context("spawn")
+        )
+        done = pool.map(_trial, [config] * config.n, range(config.n))
+    try:
+        for i, r in enumerate(done):
+            results.append(r)
+            if progress is not None:
+                progress(i, r)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     out = summarise(results)
     out.update({"primitive": config.primitive, "feedback": config.feedback, "seed": config.seed})
     return out, results

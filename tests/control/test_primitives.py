@@ -291,14 +291,15 @@ def test_faces_names_and_ids() -> None:
 
 @pytest.mark.parametrize("ahead", [0.008, -0.008])
 @pytest.mark.parametrize("direction", ["+x", "-y"])
-def test_pivot_onto_a_goal_pushes_ahead_then_turns_the_edge_there(
+def test_pivot_onto_a_goal_pushes_along_flat_and_turns_the_edge_in_place(
     direction: str, ahead: float
 ) -> None:
-    """With a goal, a goal further along the tipping direction than a pure pivot lands is
-    first reached by pushing the box flat on its face that far (phase 0, steps of at most
-    1 mm); then the box turns about its bottom edge (phase 1), which stays on the table,
-    keeps its length and slides the rest of the way (across, back, and the turn) in equal
-    steps; the plan starts at the start and ends exactly on the goal."""
+    """With a goal, the part of its shift along the tipping direction is pushed flat on a
+    face, in steps of at most 1 mm: a goal ahead of where a pure pivot lands first (phase
+    0, on the start face), a goal behind last (phase 2, on the face it lands on). In between
+    the box turns about its bottom edge (phase 1), which stays on the table, keeps its
+    length, slides across and turns in equal steps, and no longer moves along the tipping
+    direction; the plan starts at the start and ends exactly on the goal."""
     start = PlanarPose(0.05, 0.02, 0.4, 0)
     land = pivot_result(BOX, start, direction)
     d = pivot_direction(start, direction)[:2]
@@ -309,19 +310,24 @@ def test_pivot_onto_a_goal_pushes_ahead_then_turns_the_edge_there(
     X = plan.object.matrices()
     np.testing.assert_allclose(X[0], start.matrix(BOX), atol=1e-9)
     np.testing.assert_allclose(X[-1], goal.matrix(BOX), atol=1e-9)
-    assert np.all(np.diff(plan.phase) >= 0) and set(plan.phase.tolist()) <= {0, 1}
+    assert np.all(np.diff(plan.phase) >= 0) and set(plan.phase.tolist()) <= {0, 1, 2}
     verts = np.array([_vertices(BOX, m) for m in X])
     assert verts[:, :, 2].min() >= -1e-9  # never through the table
-    push, turn = plan.phase == 0, plan.phase == 1
-    n_push = int(push.sum())
-    assert (n_push > 0) == (ahead > 0)  # only a goal ahead is pushed to first
-    if n_push:
-        # pushing: the whole bottom face on the table, straight ahead, at most 1 mm a step
-        assert np.all(np.count_nonzero(np.abs(verts[push, :, 2]) < 1e-9, axis=1) == 4)
-        moves = np.diff(X[: n_push + 1, :3, 3], axis=0)
+    turn = plan.phase == 1
+    for phase, sign in ((0, 1.0), (2, -1.0)):
+        flat = np.flatnonzero(plan.phase == phase)
+        assert (len(flat) > 0) == (sign * ahead > 0)  # a push only towards the goal's side
+        if not len(flat):
+            continue
+        # pushing: a whole face on the table, straight along the tipping direction, towards
+        # the goal, at most 1 mm a step, not turning
+        assert np.all(np.count_nonzero(np.abs(verts[flat, :, 2]) < 1e-9, axis=1) == 4)
+        span = np.r_[flat, flat[-1] + 1] if phase == 0 else np.r_[flat[0] - 1, flat]
+        moves = np.diff(X[span, :3, 3], axis=0)
         assert np.linalg.norm(moves, axis=1).max() <= 1e-3 + 1e-12
         np.testing.assert_allclose(moves[:, :2] @ across, 0.0, atol=1e-12)
-        assert np.all(moves[:, :2] @ d > 0.0)
+        assert np.all(sign * (moves[:, :2] @ d) > 0.0)
+        np.testing.assert_allclose(X[span, :3, :3], np.repeat(X[span[:1], :3, :3], len(span), 0))
     # turning: the same edge touches the table all along, keeps its length, moves steadily
     on_edge = np.flatnonzero(np.all(np.abs(verts[turn, :, 2]) < 1e-9, axis=0))
     assert len(on_edge) == 2
@@ -330,11 +336,37 @@ def test_pivot_onto_a_goal_pushes_ahead_then_turns_the_edge_there(
     mid = verts[turn][:, on_edge].mean(axis=1)
     steps = np.linalg.norm(np.diff(mid, axis=0), axis=1)
     np.testing.assert_allclose(steps, steps.mean(), rtol=1e-6)
-    # the edge no longer moves ahead while it turns: the push did all of that
-    forward = float((mid[-1] - mid[0])[:2] @ d)
-    if ahead > 0:
-        assert forward == pytest.approx(0.0, abs=1e-9)
-    else:  # a goal behind: the edge slides back while it turns, as before
-        assert forward < -0.007
+    # the edge does not move along the tipping direction while it turns: the pushes do that
+    assert float((mid[-1] - mid[0])[:2] @ d) == pytest.approx(0.0, abs=1e-9)
     with pytest.raises(ConfigError, match="goal"):
         pivot_plan(BOX, start, direction, goal=start)  # not on the face it lands on
+
+
+@pytest.mark.parametrize("ahead", [0.008, -0.008])
+def test_pivot_onset_is_the_first_part_of_the_turn_only(ahead: float) -> None:
+    """The rear palm's onset press (:func:`~tacdex.control.execution.pivot_onset`) covers
+    the turn while the box is tilted less than ``PIVOT_ONSET_RAD`` from its start, and
+    never the pushes flat on a face before or after it."""
+    from tacdex.control.execution import PIVOT_ONSET_RAD, pivot_onset
+    from tacdex.control.timeline import Timeline
+
+    start = PlanarPose(0.05, 0.02, 0.4, 0)
+    land = pivot_result(BOX, start, "+x")
+    d = pivot_direction(start, "+x")[:2]
+    x, y = np.array([land.x_m, land.y_m]) + ahead * d
+    plan = pivot_plan(
+        BOX, start, "+x", goal=PlanarPose(float(x), float(y), land.yaw_rad, land.face)
+    )
+    tl = Timeline(plan, 0.04, 0.8)
+    up0 = start.rotation()[:, 2]  # the start's up axis, in the world
+    times = np.linspace(0.0, tl.duration_s, 2001)
+    onset = np.array([pivot_onset(tl, float(s)) for s in times])
+    tilt = np.array([math.acos(np.clip(tl.object(float(s))[:3, :3] @ [0, 0, 1] @ up0, -1, 1))
+                     for s in times])  # fmt: skip
+    phase = np.array([tl.phase_at(float(s)) for s in times])
+    assert not onset[phase != 1].any() and onset.any()
+    np.testing.assert_array_equal(onset[phase == 1], tilt[phase == 1] < PIVOT_ONSET_RAD)
+    # one interval, from the start of the turn to 20 deg of tilt
+    assert np.all(np.diff(np.flatnonzero(onset)) == 1)
+    assert tilt[onset].min() < 1e-9
+    assert PIVOT_ONSET_RAD - math.radians(0.5) < tilt[onset].max() < PIVOT_ONSET_RAD

@@ -67,6 +67,35 @@ def test_tactile_beats_open_loop_on_a_perturbed_pull():
     assert tactile.pose_est_err_m < none.pose_est_err_m
 
 
+def test_palms_start_their_approach_where_the_located_box_puts_them():
+    """A pivot on a box 4 mm and 4 deg off its nominal start: with the box located
+    (``oracle``: the true pose), each palm is placed at its corrected stand-off and then
+    moves only along its normal while it searches, never sideways across the box (a palm
+    that swept onto its corrected start could brush the box on the way and read that as
+    the touch)."""
+    from tacdex.control.tasks import default_task
+
+    task = default_task("pivot")
+    s = task.start
+    true_start = PlanarPose(s.x_m + 0.004, s.y_m - 0.002, s.yaw_rad + math.radians(4.0), s.face)
+    poses: list[list[np.ndarray]] = []
+
+    def hook(d: dict) -> None:
+        if d["state"] == "approach":
+            poses.append(d["X_WS"])
+
+    with PalmWorld(PalmWorldConfig(seed=0), X_WO=true_start.matrix(task.box)) as world:
+        world.step(24)
+        execute(world, task, ExecutionConfig(feedback="oracle", max_frames=6), hook=hook)
+    assert len(poses) >= 4
+    for j in range(2):
+        X0 = poses[0][j]
+        for X in (p[j] for p in poses[1:4]):
+            step = X[:3, 3] - X0[:3, 3]
+            sideways = step - (step @ X0[:3, 2]) * X0[:3, 2]
+            assert np.linalg.norm(sideways) < 2e-4  # m; the corrected start is ~4 mm away
+
+
 def test_lost_contact_frame_holds_and_is_counted():
     cfg = reduced_gelslim(2)
     model = GelSlimModel(cfg, ImageOptions.noisy(), seed=0)
@@ -292,3 +321,21 @@ def test_cli_json_fields_on_a_short_task(monkeypatch, tmp_path):
         assert set(summary[key]) == {"median", "p95"}
     for key in ("pose_est_err_mm", "pose_est_err_deg", "loop_hz"):
         assert "median" in summary[key]
+
+
+def test_trials_in_worker_processes_match_one_process():
+    """Trial i draws from its own seed: two worker processes give the same per-trial
+    results, in the same order, as one process; a bad worker count is refused."""
+    from tacdex.control.trials import TrialConfig, run_trials
+
+    cfg = TrialConfig(primitive="pull", n=2, feedback="none", seed=2)
+    seen: list[int] = []
+    one, r1 = run_trials(cfg)
+    two, r2 = run_trials(cfg, lambda i, r: seen.append(i), workers=2)
+    assert seen == [0, 1]
+    assert [(r.pos_err_m, r.rot_err_rad, r.ticks) for r in r1] == [
+        (r.pos_err_m, r.rot_err_rad, r.ticks) for r in r2
+    ]
+    assert one["pos_err_mm"] == two["pos_err_mm"] and one["success_rate"] == two["success_rate"]
+    with pytest.raises(ConfigError, match="workers"):
+        run_trials(cfg, workers=0)

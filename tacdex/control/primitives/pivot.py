@@ -6,7 +6,8 @@ the rear face (opposite the tipping direction) a quarter height above its centre
 holds the top face a quarter width towards the pivot, i.e. nearly above the edge (the
 planar contact model of :func:`tacdex.control.setups.pivot_setup`).
 Phases: 0 = pushing the box ahead, flat on its face (with a goal further along the tipping
-direction than a pure pivot lands it), 1 = turning about the edge.
+direction than a pure pivot lands it), 1 = turning about the edge, 2 = pushing the box back,
+flat on its new face (with a goal short of where a pure pivot lands it).
 """
 
 from __future__ import annotations
@@ -69,12 +70,15 @@ def pivot_plan(
 
     ``goal`` (optional, on the face the pivot lands on): the box lands on ``goal`` rather
     than where a pure pivot puts it (:func:`pivot_result`). The part of that shift along the
-    tipping direction, when it is ahead, is made first (phase 0): the rear palm pushes the
-    box flat on its face, which it does reliably. The rest (across the tipping direction,
-    backwards, and the turn about the vertical) is made while the box turns (phase 1): the
-    edge slides on the table in proportion to the angle turned, the palms dragging it. (A
-    box made to move ahead while turning tends to fall onto its new face early, and the
-    rear palm, still sweeping its arc, then pushes it past the goal.)
+    tipping direction is made flat on a face, by the palm behind the box: a shift ahead
+    first (phase 0: the rear palm pushes the box on its face), a shift back last (phase 2:
+    the top palm, on the box's front face after the turn, pushes it back on its new face).
+    The rest (across the tipping direction, and the turn about the vertical) is made while
+    the box turns (phase 1): the edge slides on the table in proportion to the angle
+    turned, the palms dragging it. (A box made to move ahead while turning tends to fall
+    onto its new face early, and the rear palm, still sweeping its arc, then pushes it past
+    the goal; an edge made to slide back while the box turns drags against the push that
+    turns it.)
     """
     if not (math.isfinite(angle_step_rad) and 0 < angle_step_rad <= math.pi / 4):
         raise ConfigError("angle_step_rad", angle_step_rad, "(0, pi/4] rad")
@@ -96,18 +100,23 @@ def pivot_plan(
     n = 1 + math.ceil((math.pi / 2) / angle_step_rad - 1e-9)
     # phase 0: the rear palm first pushes the box, flat on its face, along the tipping
     # direction by the forward part of the shift (steps of at most 1 mm); phase 1: it turns
-    # about its edge, which slides the rest of the way and turns with the angle turned
+    # about its edge, which slides across and turns with the angle turned; phase 2: the
+    # front palm (the top palm before the turn) pushes it back by the backward part
     ahead = max(float(shift @ d), 0.0) * d
+    behind = min(float(shift @ d), 0.0) * d
     pushes = math.ceil(float(np.linalg.norm(ahead)) / 1e-3)  # none without a goal ahead
-    steps = [(float(u), 0.0) for u in np.linspace(0.0, 1.0, pushes + 1)[:-1]]
-    steps += [(1.0, float(a)) for a in np.linspace(0.0, math.pi / 2, n)]
+    backs = math.ceil(float(np.linalg.norm(behind)) / 1e-3)  # none without a goal behind
+    # (u, a, w): fraction of the push ahead made, angle turned, fraction of the push back
+    steps = [(float(u), 0.0, 0.0) for u in np.linspace(0.0, 1.0, pushes + 1)[:-1]]
+    steps += [(1.0, float(a), 0.0) for a in np.linspace(0.0, math.pi / 2, n)]
+    steps += [(1.0, math.pi / 2, float(w)) for w in np.linspace(0.0, 1.0, backs + 1)[1:]]
     obj_p, obj_r = [], []
     palm_p: list[list[np.ndarray]] = [[], []]
     palm_r: list[list[np.ndarray]] = [[], []]
-    for u, a in steps:
+    for u, a, w in steps:
         f = a / (math.pi / 2)
         rot = rot_z(f * turn) @ axis_angle(axis, a)
-        edge = pivot + u * ahead + f * (shift - ahead)
+        edge = pivot + u * ahead + f * (shift - ahead - behind) + w * behind
         obj_p.append(edge + rot @ (c0 - pivot))
         obj_r.append(rot @ r0)
         for j, (p, r) in enumerate(palms0):
@@ -117,5 +126,5 @@ def pivot_plan(
     palms = tuple(
         PoseTrajectory.from_matrices(np.array(palm_p[j]), np.array(palm_r[j])) for j in range(2)
     )
-    phase = np.r_[np.zeros(pushes, np.int64), np.ones(n, np.int64)]
+    phase = np.r_[np.zeros(pushes, np.int64), np.ones(n, np.int64), np.full(backs, 2, np.int64)]
     return PrimitivePlan("pivot", obj, palms, phase)
