@@ -102,6 +102,14 @@ PROBE_CONFIG = {"localise": False, "correction_gain": 1e-3, "release_s": 0.1, "s
 PUSH_REPLAN_FRAMES = 9
 PUSH_REPLAN_STOP_M = 0.015
 PUSH_REPLAN_SLACK = (1.5, 0.02)
+#: Primitives that go on when their palms see no contact for ``max_lost_frames``: a face
+#: pressed over the whole gel shows no edge and no shading gradient, so the estimators see
+#: no contact (a pusher's palm throughout; a pivot's palms once the box's faces cover
+#: both gels late in the turn, traced on trial 15 of ``tacdex trial --primitive pivot
+#: --seed 7``: both palms pressed, 45 frames seen as no contact, aborted); a pusher that
+#: loses contact just catches up, a pivot's palms follow the plan (the loop holds its
+#: correction while nothing is seen).
+UNSEEN_FACES = ("push", "pivot")
 #: Hard cap on control ticks of one execution.
 MAX_TICKS = 5000
 
@@ -567,8 +575,8 @@ def _execute(
                         lost_run = 0
                     elif seen:
                         lost_run += 1
-                    if lost_run > config.max_lost_frames and task.primitive != "push":
-                        aborted = True  # a pusher that loses contact just catches up
+                    if lost_run > config.max_lost_frames and task.primitive not in UNSEEN_FACES:
+                        aborted = True
                         counts["abort_lost_contact"] += 1
                     usable = any(e.valid for e in ests) or config.feedback == "oracle"
                     if not usable:  # hold: no correction from a frame that showed nothing

@@ -7,6 +7,7 @@ import io
 import json
 import math
 from contextlib import redirect_stdout
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -339,3 +340,30 @@ def test_trials_in_worker_processes_match_one_process():
     assert one["pos_err_mm"] == two["pos_err_mm"] and one["success_rate"] == two["success_rate"]
     with pytest.raises(ConfigError, match="workers"):
         run_trials(cfg, workers=0)
+
+
+def test_unseen_contact_holds_a_pivot_and_aborts_a_pull(monkeypatch):
+    """Frames that show no contact while the palms hold the box: past ``max_lost_frames``
+    a pull aborts, while a pivot (whose palms' gels a box face can cover whole, which
+    shows no contact) holds its correction and goes on; both count every such frame."""
+    from tacdex.control.tasks import default_task
+
+    seen = TactileSensing.estimate
+
+    def blind(self, palm, frame, press_m, update_belief):  # nothing seen while holding
+        est = seen(self, palm, frame, press_m, update_belief)
+        return ContactEstimate.lost() if update_belief else est
+
+    monkeypatch.setattr(TactileSensing, "estimate", blind)
+    config = ExecutionConfig(feedback="tactile", localise=False, max_lost_frames=10)
+    out = {}
+    for primitive in ("pull", "pivot"):
+        task = default_task(primitive)
+        with PalmWorld(PalmWorldConfig(seed=0), X_WO=task.start.matrix(task.box)) as world:
+            world.step(24)
+            out[primitive] = execute(world, task, replace(config, max_frames=130))
+    pull, pivot = out["pull"], out["pivot"]
+    assert pull.aborted and pull.counts["abort_lost_contact"] == 1
+    assert not pivot.aborted and "abort_lost_contact" not in pivot.counts
+    assert pivot.counts["hold"] > 10  # every blind frame held the correction
+    assert pivot.counts["stopped_early"] == 1  # it ran on to the preview's end
