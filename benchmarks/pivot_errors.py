@@ -42,14 +42,20 @@ def _split(d_xy: np.ndarray, tip: np.ndarray) -> tuple[float, float]:
     return round(float(d_xy @ tip) * 1e3, 2), round(float(d_xy @ axis) * 1e3, 2)
 
 
+def _tip_direction(task) -> np.ndarray:
+    """Unit vector (x, y) from the task's start to its goal: the tipping direction."""
+    tip = np.array([task.goal.x_m - task.start.x_m, task.goal.y_m - task.start.y_m])
+    return tip / np.linalg.norm(tip)
+
+
 def trial_errors(trial: int, seed: int, feedback: str, n: int) -> dict[str, object]:
     """One trial's outcome and its error split (see the module docstring)."""
+    from tacdex.control.placements import PlanarPose
     from tacdex.control.tasks import default_task
     from tacdex.control.trials import TrialConfig, run_one
 
     task = default_task("pivot")
-    tip = np.array([task.goal.x_m - task.start.x_m, task.goal.y_m - task.start.y_m])
-    tip /= np.linalg.norm(tip)
+    tip = _tip_direction(task)
     probe_last: dict[str, np.ndarray] = {}
     axial: list[float] = []
     last: dict[str, np.ndarray] = {}
@@ -83,17 +89,18 @@ def trial_errors(trial: int, seed: int, feedback: str, n: int) -> dict[str, obje
         out.update(probe_tip_mm=p_tip, probe_axis_mm=p_axis)
     if len(axial) > 1:
         out["est_axis_jump_mm"] = round(float(np.max(np.abs(np.diff(axial)))), 2)
-    out["shift_tip_mm"] = round(_shift_tip(task, last["start"], last["size"], tip) * 1e3, 2)
+    X0 = last["start"]
+    start = PlanarPose.from_rotation(float(X0[0, 3]), float(X0[1, 3]), X0[:3, :3])
+    out["shift_tip_mm"] = round(_shift_tip(task, start, last["size"], tip) * 1e3, 2)
     return out
 
 
-def _shift_tip(task, X_WO: np.ndarray, size_m: np.ndarray, tip: np.ndarray) -> float:
-    """Goal minus a pure pivot's landing of the box (true start ``X_WO``, true size), along
-    ``tip`` (m)."""
-    from tacdex.control.placements import Box, PlanarPose
+def _shift_tip(task, start, size_m: np.ndarray, tip: np.ndarray) -> float:
+    """Goal minus a pure pivot's landing of the box (true ``start`` PlanarPose, true size),
+    along ``tip`` (m)."""
+    from tacdex.control.placements import Box
     from tacdex.control.primitives.pivot import pivot_result
 
-    start = PlanarPose.from_rotation(float(X_WO[0, 3]), float(X_WO[1, 3]), X_WO[:3, :3])
     land = pivot_result(Box(tuple(size_m), task.box.mass_kg), start, "+x")
     return float(np.array([task.goal.x_m - land.x_m, task.goal.y_m - land.y_m]) @ tip)
 
@@ -110,12 +117,15 @@ def miss_kind(row: dict[str, object]) -> str | None:
     return "axis" if abs(float(row["axis_err_mm"])) > abs(float(row["tip_err_mm"])) else "tip"
 
 
-def _by_shift(rows: list[dict[str, object]]) -> dict[str, list[dict[str, object]]]:
-    """Trials split by ``shift_tip_mm``: ``behind`` (< -3 mm), ``small``, ``ahead`` (> 3)."""
-    out: dict[str, list[dict[str, object]]] = {"behind": [], "small": [], "ahead": []}
+def _by_shift(rows: list[dict[str, object]]) -> dict[str, dict[str, int]]:
+    """Trials and successes split by ``shift_tip_mm``: ``behind`` (< -3 mm), ``small``,
+    ``ahead`` (> 3 mm)."""
+    out = {name: {"trials": 0, "successes": 0} for name in ("behind", "small", "ahead")}
     for r in rows:
         v = float(r["shift_tip_mm"])
-        out["behind" if v < -3.0 else "ahead" if v > 3.0 else "small"].append(r)
+        part = out["behind" if v < -3.0 else "ahead" if v > 3.0 else "small"]
+        part["trials"] += 1
+        part["successes"] += bool(r["success"])
     return out
 
 
@@ -129,13 +139,11 @@ def log_rows(path: str, seed: int) -> list[dict[str, object]]:
     """Per-trial rows from a ``tacdex trial --primitive pivot`` stderr log (its 1-based
     "trial K/N" lines; trial numbers here count from 0), each with ``shift_tip_mm`` from
     the trial's drawn box and start (the protocol's draws, without running the trial)."""
-    from tacdex.control.placements import Box
     from tacdex.control.tasks import default_task
     from tacdex.control.trials import TrialConfig, trial_world
 
     task = default_task("pivot")
-    tip = np.array([task.goal.x_m - task.start.x_m, task.goal.y_m - task.start.y_m])
-    tip /= np.linalg.norm(tip)
+    tip = _tip_direction(task)
     rows = []
     with open(path, encoding="utf-8") as f:
         for line in f:
@@ -144,8 +152,7 @@ def log_rows(path: str, seed: int) -> list[dict[str, object]]:
                 continue
             k = int(m[1]) - 1
             base, start = trial_world("pivot", seed, TrialConfig("pivot", n=k + 1, seed=seed), k)
-            X_WO = start.matrix(Box(tuple(base.box_size_m), base.box_mass_kg))
-            shift = _shift_tip(task, X_WO, np.asarray(base.box_size_m, float), tip)
+            shift = _shift_tip(task, start, np.asarray(base.box_size_m, float), tip)
             rows.append(
                 {
                     "trial": k,
@@ -184,12 +191,8 @@ def main() -> None:
         for r in rows:
             print(json.dumps(r))
         missed = [r["trial"] for r in rows if not r["success"]]
-        split = {
-            name: {"trials": len(part), "successes": sum(bool(r["success"]) for r in part)}
-            for name, part in _by_shift(rows).items()
-        }
         summary = {"trials": len(rows), "successes": len(rows) - len(missed), "missed": missed}
-        print(json.dumps({"summary": {**summary, "by_shift": split}}))
+        print(json.dumps({"summary": {**summary, "by_shift": _by_shift(rows)}}))
         return
     if not 0 <= args.first < args.last:
         ap.error("need 0 <= --first < --last")
@@ -215,13 +218,7 @@ def main() -> None:
         "axis_err_mm_abs_median": round(float(np.median([abs(r["axis_err_mm"]) for r in rows])), 2),
         "tip_err_mm_abs_median": round(float(np.median([abs(r["tip_err_mm"]) for r in rows])), 2),
         "est_axis_jump_mm_median": round(float(np.median(jumps)), 2) if jumps else None,
-        "by_shift": {
-            name: {
-                "trials": len(part),
-                "successes": sum(bool(r["success"]) for r in part),
-            }
-            for name, part in _by_shift(rows).items()
-        },
+        "by_shift": _by_shift(rows),
     }
     print(json.dumps({"summary": summary}))
 

@@ -7,7 +7,6 @@ import io
 import json
 import math
 from contextlib import redirect_stdout
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -36,13 +35,18 @@ def short_pull(goal_x: float = 0.016) -> Task:
     return Task("pull", BOX, start, goal, pull_plan(BOX, start, goal))
 
 
-def run_short(feedback: str, seed: int = 0, error=(0.0, 0.0, 0.0)):
-    task = short_pull()
-    cfg = PalmWorldConfig(seed=seed)
-    true_start = PlanarPose(error[0], error[1], error[2], 0)
-    with PalmWorld(cfg, X_WO=true_start.matrix(BOX)) as world:
+def execute_on(task: Task, config: ExecutionConfig, true_start=None, seed: int = 0, hook=None):
+    """Execute ``task`` on a world (seed ``seed``) whose box settled at ``true_start`` (a
+    PlanarPose; default: the task's own start)."""
+    start = task.start if true_start is None else true_start
+    with PalmWorld(PalmWorldConfig(seed=seed), X_WO=start.matrix(task.box)) as world:
         world.step(24)
-        return execute(world, task, ExecutionConfig(feedback=feedback))
+        return execute(world, task, config, hook=hook)
+
+
+def run_short(feedback: str, seed: int = 0, error=(0.0, 0.0, 0.0)):
+    true_start = PlanarPose(error[0], error[1], error[2], 0)
+    return execute_on(short_pull(), ExecutionConfig(feedback=feedback), true_start, seed)
 
 
 def test_same_seed_same_run():
@@ -85,9 +89,7 @@ def test_palms_start_their_approach_where_the_located_box_puts_them():
         if d["state"] == "approach":
             poses.append(d["X_WS"])
 
-    with PalmWorld(PalmWorldConfig(seed=0), X_WO=true_start.matrix(task.box)) as world:
-        world.step(24)
-        execute(world, task, ExecutionConfig(feedback="oracle", max_frames=6), hook=hook)
+    execute_on(task, ExecutionConfig(feedback="oracle", max_frames=6), true_start, hook=hook)
     assert len(poses) >= 4
     for j in range(2):
         X0 = poses[0][j]
@@ -344,8 +346,9 @@ def test_trials_in_worker_processes_match_one_process():
 
 def test_unseen_contact_holds_a_pivot_and_aborts_a_pull(monkeypatch):
     """Frames that show no contact while the palms hold the box: past ``max_lost_frames``
-    a pull aborts, while a pivot (whose palms' gels a box face can cover whole, which
-    shows no contact) holds its correction and goes on; both count every such frame."""
+    a pull aborts (counted once), while a pivot (whose palms' gels a box face can cover
+    whole, which shows no contact) holds its correction on those frames and goes on to
+    the preview's end."""
     from tacdex.control.tasks import default_task
 
     seen = TactileSensing.estimate
@@ -355,14 +358,8 @@ def test_unseen_contact_holds_a_pivot_and_aborts_a_pull(monkeypatch):
         return ContactEstimate.lost() if update_belief else est
 
     monkeypatch.setattr(TactileSensing, "estimate", blind)
-    config = ExecutionConfig(feedback="tactile", localise=False, max_lost_frames=10)
-    out = {}
-    for primitive in ("pull", "pivot"):
-        task = default_task(primitive)
-        with PalmWorld(PalmWorldConfig(seed=0), X_WO=task.start.matrix(task.box)) as world:
-            world.step(24)
-            out[primitive] = execute(world, task, replace(config, max_frames=130))
-    pull, pivot = out["pull"], out["pivot"]
+    config = ExecutionConfig(feedback="tactile", localise=False, max_lost_frames=10, max_frames=130)
+    pull, pivot = (execute_on(default_task(p), config) for p in ("pull", "pivot"))
     assert pull.aborted and pull.counts["abort_lost_contact"] == 1
     assert not pivot.aborted and "abort_lost_contact" not in pivot.counts
     assert pivot.counts["hold"] > 10  # every blind frame held the correction
