@@ -62,16 +62,6 @@ from tacdex.sim.transforms import invert
 #: 3 N, 6 at 4.5 N, 9 at 6 N, 23 at 1.5 N): with too little press the rear palm slips up
 #: the face of a box that has not started to turn and loses it.
 PLANNED_FORCE_N = {"push": 1.0, "pull": 3.0, "pivot": 4.5, "grasp": 4.0}
-#: Pivot onset: while the box starts to turn (the first ``PIVOT_ONSET_RAD`` of the planned
-#: turn), the rear palm (palm 0) presses as deep as the gel allows (``max_press`` in
-#: :func:`execute`): its friction on the rear face must lift the box off its face, and a
-#: box that slides ahead instead of turning leaves that palm sliding up its face.
-#: Ground-truth feedback does the same through the contact-state controller (its palms in
-#: gross slip from the first frames: the press rises to the limit and stays there past
-#: 20 deg); the estimators see a sliding box face that fills the view as a steady shear,
-#: i.e. as stick (traced on trials 25, 49, 77 of ``tacdex trial --primitive pivot
-#: --seed 7``: the box slid 10-20 mm on its face and was never turned).
-PIVOT_ONSET_RAD = math.radians(20.0)
 #: Furthest a guarded approach searches past the planned contact surface (m).
 SEARCH_M = 0.02
 #: Consecutive frames that must show contact to end a guarded approach (one noisy frame
@@ -328,17 +318,8 @@ def replanned_pivot(
         box,
         start,
         task.goal,
-        PrimitivePlan("pivot", plan.object, tuple(palms), plan.phase),
+        PrimitivePlan("pivot", plan.object, tuple(palms), plan.phase, plan.full_press),
     )
-
-
-def pivot_onset(tl: Timeline, s: float) -> bool:
-    """Whether plan time ``s`` (s) of a pivot lies in its turn (phase 1) less than
-    :data:`PIVOT_ONSET_RAD` from the start pose's tilt."""
-    if tl.phase_at(s) != 1:
-        return False
-    R_rel = tl.object(s)[:3, :3] @ tl.object(0.0)[:3, :3].T  # the push ahead does not tilt
-    return math.acos(min(1.0, max(-1.0, float(R_rel[2, 2])))) < PIVOT_ONSET_RAD
 
 
 def palm_target(
@@ -468,9 +449,8 @@ def _execute(
             clock.s["render"] += time.perf_counter() - c0
             X_WS = [p.pose() for p in palms]
             X_plan = tl.object(s)
-            floor = [0.0] * n  # least press depth per palm this frame (m)
-            if task.primitive == "pivot" and pivot_onset(tl, s):
-                floor[0] = max_press
+            # least press depth per palm this frame (m): the gel's limit where the plan asks
+            floor = [max_press if full else 0.0 for full in tl.full_press_at(s)]
             holding = state in ("press", "execute")
             if holding and sensing.belief.X_SO[0] is None:
                 size = task.box.size_m

@@ -62,6 +62,7 @@ class Timeline:
         self.objs = objs
         self.palms = palms
         self.phase = np.asarray(plan.phase)
+        self.full_press = None if plan.full_press is None else np.asarray(plan.full_press, bool)
         self.duration_s = float(self.t[-1])
         self._times = [float(v) for v in self.t]
         self._obj = _Track(objs)
@@ -86,10 +87,21 @@ class Timeline:
         """Planned pose of palm ``j`` at plan time ``t`` (s)."""
         return self._pose(self._palms[j], t)
 
-    def phase_at(self, t: float) -> int:
-        """Plan phase label at plan time ``t`` (s)."""
+    def _sample_at(self, t: float) -> int:
+        """The sample a step arrives at: the first at or after plan time ``t`` (s)."""
         i = int(np.searchsorted(self.t, min(max(t, 0.0), self.duration_s)))
-        return int(self.phase[min(i, len(self.phase) - 1)])
+        return min(i, len(self.phase) - 1)
+
+    def phase_at(self, t: float) -> int:
+        """Plan phase label at plan time ``t`` (s): that of the sample the step arrives at."""
+        return int(self.phase[self._sample_at(t)])
+
+    def full_press_at(self, t: float) -> tuple[bool, ...]:
+        """Per palm, whether the plan asks it to press as deep as its gel allows at plan
+        time ``t`` (s) (:attr:`PrimitivePlan.full_press`, as :meth:`phase_at`)."""
+        if self.full_press is None:
+            return (False,) * len(self.palms)
+        return tuple(bool(v) for v in self.full_press[self._sample_at(t)])
 
 
 class _Track:
@@ -159,4 +171,5 @@ def slice_plan(plan: PrimitivePlan, span: slice) -> PrimitivePlan:
         cut(plan.object),
         tuple(cut(p) for p in plan.palms),
         np.asarray(plan.phase)[span],
+        None if plan.full_press is None else np.asarray(plan.full_press)[span],
     )

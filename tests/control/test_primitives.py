@@ -39,8 +39,8 @@ from tacdex.control.primitives.push import (
     push_line_offset_m,
     push_palm_offset_m,
 )
-from tacdex.control.primitives.trajectory import matrix_from_quat, quat_from_matrix
-from tacdex.errors import ConfigError
+from tacdex.control.primitives.trajectory import PrimitivePlan, matrix_from_quat, quat_from_matrix
+from tacdex.errors import ConfigError, InputError
 
 R = 0.125
 BOX = Box((0.09, 0.143, 0.052), 0.1)
@@ -344,11 +344,12 @@ def test_pivot_onto_a_goal_pushes_along_flat_and_turns_the_edge_in_place(
 
 @pytest.mark.parametrize("ahead", [0.008, -0.008])
 def test_pivot_onset_is_the_first_part_of_the_turn_only(ahead: float) -> None:
-    """The rear palm's onset press (:func:`~tacdex.control.execution.pivot_onset`) covers
-    the turn while the box is tilted less than ``PIVOT_ONSET_RAD`` from its start, and
-    never the pushes flat on a face before or after it."""
-    from tacdex.control.execution import PIVOT_ONSET_RAD, pivot_onset
-    from tacdex.control.timeline import Timeline
+    """The rear palm's onset press (the plan's ``full_press``, read along the timeline as
+    the loop does) covers the turn while the box is tilted less than ``PIVOT_ONSET_RAD``
+    from its start, never the pushes flat on a face before or after it, and never the top
+    palm."""
+    from tacdex.control.primitives.pivot import PIVOT_ONSET_RAD
+    from tacdex.control.timeline import Timeline, slice_plan
 
     start = PlanarPose(0.05, 0.02, 0.4, 0)
     land = pivot_result(BOX, start, "+x")
@@ -360,7 +361,9 @@ def test_pivot_onset_is_the_first_part_of_the_turn_only(ahead: float) -> None:
     tl = Timeline(plan, 0.04, 0.8)
     up0 = start.rotation()[:, 2]  # the start's up axis, in the world
     times = np.linspace(0.0, tl.duration_s, 2001)
-    onset = np.array([pivot_onset(tl, float(s)) for s in times])
+    press = np.array([tl.full_press_at(float(s)) for s in times])
+    assert not press[:, 1].any()
+    onset = press[:, 0]
     tilt = np.array([math.acos(np.clip(tl.object(float(s))[:3, :3] @ [0, 0, 1] @ up0, -1, 1))
                      for s in times])  # fmt: skip
     phase = np.array([tl.phase_at(float(s)) for s in times])
@@ -370,3 +373,8 @@ def test_pivot_onset_is_the_first_part_of_the_turn_only(ahead: float) -> None:
     assert np.all(np.diff(np.flatnonzero(onset)) == 1)
     assert tilt[onset].min() < 1e-9
     assert PIVOT_ONSET_RAD - math.radians(0.5) < tilt[onset].max() < PIVOT_ONSET_RAD
+    # a slice of the plan keeps its samples' press (the loop runs on slices of plans)
+    cut = slice_plan(plan, slice(3, len(plan)))
+    np.testing.assert_array_equal(cut.full_press, plan.full_press[3:])
+    with pytest.raises(InputError, match="full_press"):
+        PrimitivePlan("pivot", plan.object, plan.palms, plan.phase, plan.full_press[:, :1])

@@ -7,7 +7,8 @@ holds the top face a quarter width towards the pivot, i.e. nearly above the edge
 planar contact model of :func:`tacdex.control.setups.pivot_setup`).
 Phases: 0 = pushing the box ahead, flat on its face (with a goal further along the tipping
 direction than a pure pivot lands it), 1 = turning about the edge, 2 = pushing the box back,
-flat on its new face (with a goal short of where a pure pivot lands it).
+flat on its new face (with a goal short of where a pure pivot lands it). The rear palm
+presses to its gel's limit through the first :data:`PIVOT_ONSET_RAD` of the turn.
 """
 
 from __future__ import annotations
@@ -28,6 +29,17 @@ from tacdex.errors import ConfigError
 #: Tipping directions in the box's yaw frame (``+x``: along R_z(yaw) e_x).
 PIVOT_DIRECTIONS: tuple[str, ...] = ("+x", "-x", "+y", "-y")
 ANGLE_STEP_RAD: float = math.radians(1.0)
+#: Pivot onset: while the box starts to turn (the steps of the turn that start less than
+#: ``PIVOT_ONSET_RAD`` into it), the rear palm (palm 0) presses as deep as its gel allows
+#: (:attr:`~tacdex.control.primitives.trajectory.PrimitivePlan.full_press`): its friction
+#: on the rear face must lift the box off its face, and a box that slides ahead instead of
+#: turning leaves that palm sliding up its face. Ground-truth feedback does the same through
+#: the contact-state controller (its palms in gross slip from the first frames: the press
+#: rises to the limit and stays there past 20 deg); the estimators see a sliding box face
+#: that fills the view as a steady shear, i.e. as stick (traced on trials 25, 49, 77 of
+#: ``tacdex trial --primitive pivot --seed 7``: the box slid 10-20 mm on its face and was
+#: never turned).
+PIVOT_ONSET_RAD: float = math.radians(20.0)
 _UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -127,4 +139,10 @@ def pivot_plan(
         PoseTrajectory.from_matrices(np.array(palm_p[j]), np.array(palm_r[j])) for j in range(2)
     )
     phase = np.r_[np.zeros(pushes, np.int64), np.ones(n, np.int64), np.full(backs, 2, np.int64)]
-    return PrimitivePlan("pivot", obj, palms, phase)
+    # the rear palm's onset press: on every step of the turn that starts below the onset
+    # angle (a step arrives at its sample, as the phase labels do)
+    start_angle = np.array([a for _, a, _ in steps])
+    start_angle = np.r_[start_angle[:1], start_angle[:-1]]
+    full_press = np.zeros((len(steps), 2), bool)
+    full_press[:, 0] = (phase == 1) & (start_angle < PIVOT_ONSET_RAD - 1e-9)
+    return PrimitivePlan("pivot", obj, palms, phase, full_press)

@@ -122,17 +122,27 @@ class PrimitivePlan:
         object: the box pose trajectory (its centre).
         palms: one pose trajectory per palm (palm frame P, see the module docstring).
         phase: (N,) int phase label per sample (primitive-specific, documented there).
+        full_press: (N, palms) bool or None (none anywhere): the palm presses as deep as
+            its gel allows, whatever force the plan asks of it, on the step that arrives at
+            the sample (the convention of the phase labels, see
+            :meth:`tacdex.control.timeline.Timeline.phase_at`).
     """
 
     primitive: str
     object: PoseTrajectory
     palms: tuple[PoseTrajectory, ...]
     phase: np.ndarray
+    full_press: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.object)
         if any(len(p) != n for p in self.palms) or np.asarray(self.phase).shape != (n,):
             raise InputError("object, palm and phase trajectories must have the same length")
+        if self.full_press is not None and np.shape(self.full_press) != (n, len(self.palms)):
+            raise InputError(
+                f"full_press must be (samples, palms) = ({n}, {len(self.palms)}),"
+                f" got {np.shape(self.full_press)}"
+            )
 
     def __len__(self) -> int:
         return len(self.object)
