@@ -12,6 +12,8 @@ slip first, per-frame latency at batch 1 on one thread (wall and CPU time of the
 thread: the CPU figure is the one that does not grow when other jobs share the machine),
 and batched throughput on one thread: contact only (``estimate_contacts``) and contact plus
 slip (``estimate_sequence``, the ``dataset process`` path); ratios are CNN / OpenCV.
+``line_frames_found_by_both`` compares the angle errors on the frames where both families
+found a line (the overall medians charge a family for the harder frames only it finds).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from tacdex.sim.frame import SlipState, TactileFrame
 def run(estimator, episodes: list[list[TactileFrame]]) -> dict[str, object]:
     """Accuracy figures of one estimator over rendered episodes."""
     ang, off, lat, cpu, stages = [], [], [], [], {}
+    per_frame = []  # angle error (deg) per frame with a true line, NaN where none was found
     conf = np.zeros((4, 4), np.int64)
     events = early = missed = line_frames = 0
     for frames in episodes:
@@ -54,12 +57,14 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> dict[str, object]:
                 line_frames += 1
                 if e.contact.line is None:
                     missed += 1
+                    per_frame.append(math.nan)
                 else:
                     da, do = line_errors(
                         e.contact.line.angle_rad, e.contact.line.offset_m, truth[0], truth[1]
                     )
                     ang.append(math.degrees(da))
                     off.append(do * 1e3)
+                    per_frame.append(math.degrees(da))
             pred.append(int(e.slip.state))
             conf[int(f.slip_state), int(e.slip.state)] += 1
         states = np.array([f.slip_state for f in frames])
@@ -85,6 +90,22 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> dict[str, object]:
         "latency_ms_median": float(np.median(lat)),
         "latency_cpu_ms_median": float(np.median(cpu)),
         "latency_ms_median_by_stage": {k: float(np.median(v)) for k, v in stages.items()},
+        "_angle_per_line_frame": per_frame,
+    }
+
+
+def common_frames(cnn: dict[str, object], opencv: dict[str, object]) -> dict[str, object]:
+    """Angle error medians over the line frames both families found a line on: a family
+    that finds lines on more (harder) frames is not charged for them here."""
+    a = np.array(cnn.pop("_angle_per_line_frame"))
+    b = np.array(opencv.pop("_angle_per_line_frame"))
+    both = np.isfinite(a) & np.isfinite(b)
+    if not both.any():
+        return {"frames": 0, "cnn_angle_median": None, "opencv_angle_median": None}
+    return {
+        "frames": int(both.sum()),
+        "cnn_angle_median": float(np.median(a[both])),
+        "opencv_angle_median": float(np.median(b[both])),
     }
 
 
@@ -120,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         opencv = OpenCVEstimator(slip=SlipConfig(network=args.slip_network))
         res = {"opencv": run(opencv, eps), "cnn": run(cnn, eps)}
         o, c = res["opencv"], res["cnn"]
+        res["line_frames_found_by_both"] = common_frames(c, o)
         res["ratio_cnn_over_opencv"] = {
             "angle_median": _ratio(
                 c["line_angle_err_deg"]["median"], o["line_angle_err_deg"]["median"]

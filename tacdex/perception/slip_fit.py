@@ -466,7 +466,7 @@ def fit_marker_gru(
     )
 
 
-def _seeds(text: str) -> list[int]:
+def parse_seeds(text: str) -> list[int]:
     """Seeds from ``"100-165"`` / ``"1,4,7-9"``; a :class:`ConfigError` names bad text."""
     out: list[int] = []
     for part in text.split(","):
@@ -483,7 +483,7 @@ def checked_seeds(ap: argparse.ArgumentParser, args: argparse.Namespace) -> list
     if args.workers < 1 or args.n < 1:
         ap.error("--workers and --n must be at least 1")
     try:
-        return _seeds(args.seeds)
+        return parse_seeds(args.seeds)
     except ConfigError as e:
         ap.error(str(e))
 

@@ -146,12 +146,12 @@ def test_collect_does_not_depend_on_the_worker_count():
 
 
 def test_bad_seed_lists_are_named():
-    from tacdex.perception.slip_fit import _seeds
+    from tacdex.perception.slip_fit import parse_seeds
 
-    assert _seeds("3-5,9") == [3, 4, 5, 9]
+    assert parse_seeds("3-5,9") == [3, 4, 5, 9]
     for bad in ("abc", "5-3", "1,,2", "-4"):
         with pytest.raises(ConfigError, match="seeds"):
-            _seeds(bad)
+            parse_seeds(bad)
 
 
 def test_temporal_head_of_the_cnn_path(tmp_path, box_edge_slide):
