@@ -485,6 +485,15 @@ def _execute(
                         if surface[j] > SEARCH_M:
                             aborted = True
                             counts["abort_no_contact"] += 1
+                    elif not found[j] and not clear[j] and pending is None:
+                        # in contact before its gel was ever seen clear (a box taller than
+                        # planned, met at the stand-off): a touch only counts after a clear
+                        # frame, so back off until the gel clears, then approach again
+                        surface[j] -= v_app * dt
+                        counts["approach_backoff_frames"] += 1
+                        if surface[j] < -SEARCH_M:
+                            aborted = True
+                            counts["abort_no_clear"] += 1
                 if pending is not None and frames_n >= pending[0]:
                     shifts[0], pending = pending[1], None  # backed off: move sideways now
                 if not guarded:

@@ -364,3 +364,28 @@ def test_unseen_contact_holds_a_pivot_and_aborts_a_pull(monkeypatch):
     assert not pivot.aborted and "abort_lost_contact" not in pivot.counts
     assert pivot.counts["hold"] > 10  # every blind frame held the correction
     assert pivot.counts["stopped_early"] == 1  # it ran on to the preview's end
+
+
+def test_a_palm_that_starts_in_contact_backs_off_until_its_gel_clears():
+    """A box taller than planned meets the palm at its stand-off: its gel shows contact from
+    the first frame. A touch only counts after a clear frame (so an old imprint is never
+    taken for a new touch), and the palm used to wait for one, for ever (pivot trial 88's
+    probe timed out after 5000 frames). It now backs off until its gel clears and then
+    touches the box."""
+    tall = PalmWorldConfig().box_size_m
+    short = Box((tall[0], tall[1], tall[2] - 0.012), BOX.mass_kg)  # the plan's box: 12 mm lower
+    start = PlanarPose(0.0, 0.0, 0.0, 0)
+    goal = PlanarPose(0.016, 0.0, 0.0, 0)
+    task = Task("pull", short, start, goal, pull_plan(short, start, goal))
+    states: list[str] = []
+    with PalmWorld(PalmWorldConfig(seed=0), X_WO=start.matrix(Box(tall, BOX.mass_kg))) as world:
+        world.step(24)
+        r = execute(
+            world,
+            task,
+            ExecutionConfig(feedback="tactile", max_frames=240),
+            hook=lambda d: states.append(d["state"]),
+        )
+    assert r.counts["approach_backoff_frames"] > 0
+    assert not r.aborted and "abort_timeout" not in r.counts
+    assert "press" in states and "execute" in states  # it touched, pressed and pulled
