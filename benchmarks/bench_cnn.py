@@ -36,8 +36,9 @@ from tacdex.perception.slip import SlipConfig
 from tacdex.sim.frame import SlipState, TactileFrame
 
 
-def run(estimator, episodes: list[list[TactileFrame]]) -> dict[str, object]:
-    """Accuracy figures of one estimator over rendered episodes."""
+def run(estimator, episodes: list[list[TactileFrame]]) -> tuple[dict[str, object], np.ndarray]:
+    """Accuracy figures of one estimator over rendered episodes, and its angle error (deg)
+    per frame with a true line (NaN where it found none)."""
     ang, off, lat, cpu, stages = [], [], [], [], {}
     per_frame = []  # angle error (deg) per frame with a true line, NaN where none was found
     conf = np.zeros((4, 4), np.int64)
@@ -79,7 +80,7 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> dict[str, object]:
             "p95": float(np.percentile(v, 95)) if v else None,
         }
 
-    return {
+    summary = {
         "line_angle_err_deg": stats(ang),
         "line_offset_err_mm": stats(off),
         "line_detection_rate": None if not line_frames else 1 - missed / line_frames,
@@ -90,15 +91,14 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> dict[str, object]:
         "latency_ms_median": float(np.median(lat)),
         "latency_cpu_ms_median": float(np.median(cpu)),
         "latency_ms_median_by_stage": {k: float(np.median(v)) for k, v in stages.items()},
-        "_angle_per_line_frame": per_frame,
     }
+    return summary, np.array(per_frame)
 
 
-def common_frames(cnn: dict[str, object], opencv: dict[str, object]) -> dict[str, object]:
-    """Angle error medians over the line frames both families found a line on: a family
-    that finds lines on more (harder) frames is not charged for them here."""
-    a = np.array(cnn.pop("_angle_per_line_frame"))
-    b = np.array(opencv.pop("_angle_per_line_frame"))
+def common_frames(a: np.ndarray, b: np.ndarray) -> dict[str, object]:
+    """Angle error medians over the line frames both families found a line on (``a``: the
+    CNN's per-frame angle errors, ``b``: OpenCV's, on the same frames): a family that finds
+    lines on more (harder) frames is not charged for them here."""
     both = np.isfinite(a) & np.isfinite(b)
     if not both.any():
         return {"frames": 0, "cnn_angle_median": None, "opencv_angle_median": None}
@@ -139,9 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     cnn = CNNEstimator()
     for name, eps in (("normal", normal), ("hard", hard)):
         opencv = OpenCVEstimator(slip=SlipConfig(network=args.slip_network))
-        res = {"opencv": run(opencv, eps), "cnn": run(cnn, eps)}
-        o, c = res["opencv"], res["cnn"]
-        res["line_frames_found_by_both"] = common_frames(c, o)
+        (o, o_ang), (c, c_ang) = run(opencv, eps), run(cnn, eps)
+        res = {"opencv": o, "cnn": c}
+        res["line_frames_found_by_both"] = common_frames(c_ang, o_ang)
         res["ratio_cnn_over_opencv"] = {
             "angle_median": _ratio(
                 c["line_angle_err_deg"]["median"], o["line_angle_err_deg"]["median"]

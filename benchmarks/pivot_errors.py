@@ -151,7 +151,7 @@ def log_rows(path: str, seed: int) -> list[dict[str, object]]:
             if m is None:
                 continue
             k = int(m[1]) - 1
-            base, start = trial_world("pivot", seed, TrialConfig("pivot", n=k + 1, seed=seed), k)
+            base, start = trial_world(task, seed, TrialConfig("pivot", n=k + 1, seed=seed), k)
             shift = _shift_tip(task, start, np.asarray(base.box_size_m, float), tip)
             rows.append(
                 {

@@ -28,6 +28,7 @@ from tacdex.perception.cnn import load_estimator
 from tacdex.perception.evaluation import render_case
 from tacdex.perception.scenarios import sample_cases
 from tacdex.perception.slip_fit import parse_seeds
+from tacdex.perception.slip_sequence import decide
 
 GRID_PARTIAL = (0.7, 0.85, 1.0, 1.2, 1.4, 1.7, 2.0, 2.5)
 GRID_GROSS = (0.7, 0.85, 1.0, 1.2, 1.5)
@@ -56,7 +57,8 @@ def record(network: str, seeds: list[int], episodes: int) -> dict[str, np.ndarra
 
 
 def replay(rec: dict[str, np.ndarray], weights: np.ndarray) -> np.ndarray:
-    """The states ``argmax(weights * p) + 1`` would report (no contact stays none)."""
+    """The states :func:`~tacdex.perception.slip_sequence.decide` would report with
+    ``weights`` (no contact stays none)."""
     out = rec["shown"].copy()
     prev, last_ep = 1, None
     for i, (ep, p) in enumerate(zip(rec["episode"], rec["p"], strict=True)):
@@ -65,10 +67,7 @@ def replay(rec: dict[str, np.ndarray], weights: np.ndarray) -> np.ndarray:
         if rec["shown"][i] == 0 or not np.all(np.isfinite(p)):
             prev = 1  # contact lost: the filter starts over
             continue
-        state = int(np.argmax(p * weights)) + 1
-        if state == 3 and prev == 1:
-            state = 2  # partial slip always comes first
-        out[i] = prev = state
+        out[i] = prev = decide(p, weights, prev)[0]
     return out
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from tacdex.control.execution import ExecutionConfig, ExecutionResult, execute
 from tacdex.control.placements import PlanarPose
 from tacdex.control.tactile_loop import FEEDBACK_MODES
-from tacdex.control.tasks import PRIMITIVES, default_task
+from tacdex.control.tasks import PRIMITIVES, Task, default_task
 from tacdex.errors import ConfigError
 
 
@@ -85,20 +85,20 @@ def run_one(
     from tacdex.sim.palm_world import PalmWorld
 
     task = default_task(primitive)
-    base, start = trial_world(primitive, seed, perturb, trial)
+    base, start = trial_world(task, seed, perturb, trial)
     true_box = Box(tuple(base.box_size_m), base.box_mass_kg)
     with PalmWorld(base, X_WO=start.matrix(true_box)) as world:
         world.step(24)  # let the box settle on the table
         return execute(world, task, ExecutionConfig(feedback=feedback), hook=hook)
 
 
-def trial_world(primitive: str, seed: int = 0, perturb: TrialConfig | None = None, trial: int = 0):
-    """The world :func:`run_one` builds: (``PalmWorldConfig``, the box's true start
-    :class:`~tacdex.control.placements.PlanarPose`), drawn for trial ``trial`` of
-    ``perturb`` (the nominal box and start, clean images, when ``perturb`` is None)."""
+def trial_world(task: Task, seed: int = 0, perturb: TrialConfig | None = None, trial: int = 0):
+    """The world :func:`run_one` builds for ``task`` (a primitive's default task):
+    (``PalmWorldConfig``, the box's true start :class:`~tacdex.control.placements.PlanarPose`),
+    drawn for trial ``trial`` of ``perturb`` (the nominal box and start, clean images, when
+    ``perturb`` is None)."""
     from tacdex.sim.palm_world import PalmWorldConfig
 
-    task = default_task(primitive)
     base = PalmWorldConfig(
         box_size_m=task.box.size_m,
         box_mass_kg=task.box.mass_kg,

@@ -243,6 +243,17 @@ class SlipGRU:
             return cls(features=tuple(str(s) for s in z["features"]), **arrays)
 
 
+def decide(p: np.ndarray, weights: np.ndarray, previous: int) -> tuple[int, float]:
+    """The reported state (1 stick, 2 partial, 3 gross) and its probability, from a frame's
+    p(stick, partial, gross): the most probable class after ``weights``, except that gross
+    slip straight after stick (``previous`` == 1) is reported as partial slip, with the
+    probability of slipping at all."""
+    state = int(np.argmax(p * weights)) + 1
+    if state == 3 and previous == 1:
+        return 2, float(p[1] + p[2])
+    return state, float(p[state - 1])
+
+
 class SlipGRUFilter:
     """Causal state estimate over one contact with a :class:`SlipGRU`.
 
@@ -290,10 +301,6 @@ class SlipGRUFilter:
         if markers is not None and not np.all(np.isfinite(markers)):
             markers = np.where(np.isfinite(markers), markers, 0.0)
         p, self.slip_fraction, self._h = self.model.advance(x, self._h, markers)
-        state = int(np.argmax(p * self._w)) + 1
-        if state == 3 and self._state == 1:
-            state, belief = 2, float(p[1] + p[2])
-        else:
-            belief = float(p[state - 1])
+        state, belief = decide(p, self._w, self._state)
         self._state = state
         return state, belief, p

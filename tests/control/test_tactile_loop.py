@@ -35,11 +35,15 @@ def short_pull(goal_x: float = 0.016) -> Task:
     return Task("pull", BOX, start, goal, pull_plan(BOX, start, goal))
 
 
-def execute_on(task: Task, config: ExecutionConfig, true_start=None, seed: int = 0, hook=None):
+def execute_on(
+    task: Task, config: ExecutionConfig, true_start=None, seed: int = 0, hook=None, true_box=None
+):
     """Execute ``task`` on a world (seed ``seed``) whose box settled at ``true_start`` (a
-    PlanarPose; default: the task's own start)."""
+    PlanarPose; default: the task's own start). ``true_box``: the world's box (a placements
+    Box of the world's size, placed by its own height), when the task plans another."""
     start = task.start if true_start is None else true_start
-    with PalmWorld(PalmWorldConfig(seed=seed), X_WO=start.matrix(task.box)) as world:
+    box = task.box if true_box is None else true_box
+    with PalmWorld(PalmWorldConfig(seed=seed), X_WO=start.matrix(box)) as world:
         world.step(24)
         return execute(world, task, config, hook=hook)
 
@@ -378,14 +382,10 @@ def test_a_palm_that_starts_in_contact_backs_off_until_its_gel_clears():
     goal = PlanarPose(0.016, 0.0, 0.0, 0)
     task = Task("pull", short, start, goal, pull_plan(short, start, goal))
     states: list[str] = []
-    with PalmWorld(PalmWorldConfig(seed=0), X_WO=start.matrix(Box(tall, BOX.mass_kg))) as world:
-        world.step(24)
-        r = execute(
-            world,
-            task,
-            ExecutionConfig(feedback="tactile", max_frames=240),
-            hook=lambda d: states.append(d["state"]),
-        )
+    config = ExecutionConfig(feedback="tactile", max_frames=240)
+    r = execute_on(
+        task, config, hook=lambda d: states.append(d["state"]), true_box=Box(tall, BOX.mass_kg)
+    )
     assert r.counts["approach_backoff_frames"] > 0
     assert not r.aborted and "abort_timeout" not in r.counts
     assert "press" in states and "execute" in states  # it touched, pressed and pulled
