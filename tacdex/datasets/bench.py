@@ -1,7 +1,8 @@
 """``tacdex bench dataset``: generation, processing and loader throughput on this machine.
 
 :func:`bench_dataset` generates the same dataset with 1 and with 2 workers (and checks the
-two are byte-identical), processes it with the OpenCV estimators with 1 and 2 workers, and
+two are byte-identical), processes it with the OpenCV and with the CNN estimators
+(``processing``, ``processing_cnn``) with 1 and 2 workers, and
 reads it through a torch DataLoader with 0 and 2 workers. It returns one JSON-serialisable
 dict of absolute figures and ratios against the single-worker baselines of the same run.
 
@@ -130,6 +131,7 @@ def bench_dataset(args: argparse.Namespace | None = None) -> dict[str, Any]:
     missing ones take :data:`DEFAULTS`.
     """
     from tacdex.datasets.config import GeneratorConfig
+    from tacdex.datasets.estimators import EstimatorFamily
     from tacdex.datasets.generate import generate_dataset
     from tacdex.datasets.process import process_dataset
 
@@ -184,21 +186,26 @@ def bench_dataset(args: argparse.Namespace | None = None) -> dict[str, Any]:
         gen["frames"] = manifests[1]["n_frames"]
         out["generation"] = gen
         root = Path(tmp) / "w1"
-        proc: dict[str, Any] = {}
-        for workers in (1, 2):
-            summary = process_dataset(
-                root, Path(tmp) / f"results{workers}.h5", workers=workers, report=False
+        for family, key in (("opencv", "processing"), ("cnn", "processing_cnn")):
+            proc: dict[str, Any] = {"estimator": family}
+            for workers in (1, 2):
+                summary = process_dataset(
+                    root,
+                    Path(tmp) / f"results-{family}{workers}.h5",
+                    workers=workers,
+                    estimator=EstimatorFamily(family),
+                    report=False,
+                )
+                proc[f"workers_{workers}"] = {
+                    k: summary[k]
+                    for k in ("elapsed_s", "frames_per_s", "first_result_s", "steady_frames_per_s")
+                }
+            proc["speedup_2_vs_1"] = (
+                proc["workers_2"]["frames_per_s"] / proc["workers_1"]["frames_per_s"]
             )
-            proc[f"workers_{workers}"] = {
-                k: summary[k]
-                for k in ("elapsed_s", "frames_per_s", "first_result_s", "steady_frames_per_s")
-            }
-        proc["speedup_2_vs_1"] = (
-            proc["workers_2"]["frames_per_s"] / proc["workers_1"]["frames_per_s"]
-        )
-        steady = [proc[f"workers_{w}"]["steady_frames_per_s"] for w in (1, 2)]
-        proc["steady_speedup_2_vs_1"] = steady[1] / steady[0] if all(steady) else None
-        out["processing"] = proc
+            steady = [proc[f"workers_{w}"]["steady_frames_per_s"] for w in (1, 2)]
+            proc["steady_speedup_2_vs_1"] = steady[1] / steady[0] if all(steady) else None
+            out[key] = proc
         load: dict[str, Any] = {"keys": list(keys), "batch_size": batch}
         for workers in (0, 2):
             load[f"num_workers_{workers}"] = _time_loader(root, keys, workers, batch)
@@ -211,7 +218,12 @@ def bench_dataset(args: argparse.Namespace | None = None) -> dict[str, Any]:
         "generation_speedup_2_vs_1_ge_1.7": gen["speedup_2_vs_1"] >= 1.7,
         "generation_steady_speedup_2_vs_1_ge_1.7": (gen["steady_speedup_2_vs_1"] or 0.0) >= 1.7,
         "generation_identical_bytes": gen["identical_bytes"],
-        "processing_ge_1000_fps": (proc["workers_2"]["steady_frames_per_s"] or 0.0) >= 1000,
+        "processing_ge_1000_fps": (out["processing"]["workers_2"]["steady_frames_per_s"] or 0.0)
+        >= 1000,
+        "cnn_processing_ge_2000_fps": (
+            out["processing_cnn"]["workers_2"]["steady_frames_per_s"] or 0.0
+        )
+        >= 2000,
         "loader_ge_1000_sps": load["num_workers_2"]["samples_per_s"] >= 1000,
     }
     return out

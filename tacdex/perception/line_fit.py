@@ -28,44 +28,46 @@ def ridge_offset(
     n = len(t_n)
     if n < 8:
         return 0.0
+    # (small arrays: sums as BLAS dot products, slices of the sorted axis instead of masks,
+    # ndarray methods instead of numpy functions; each saves microseconds per call)
     order = np.argsort(t_n)
-    t = t_n[order]
-    c = colour[order].astype(np.float64)
-    # prefix sums of the colours along the normal: each side's mean colour in O(1)
-    csum = np.cumsum(c, axis=0)
-    total = csum[-1]
+    t = np.asarray(t_n, np.float64)[order]
+    c = np.take(colour, order, axis=0).astype(np.float64)  # take: ~3x faster than c[order]
+    ones = np.ones(n)
+    total = ones @ c
+    ramp = np.arange(n + 1)
+    plus = np.zeros(n + 1, np.int64)
     t0 = 0.0
     score = np.zeros(n)
     for _ in range(iterations):
-        k0 = int(np.searchsorted(t, t0, side="right"))  # side = t > t0 from index k0 on
+        k0 = int(t.searchsorted(t0, side="right"))  # side = t > t0 from index k0 on
         if k0 == 0 or k0 == n:
             return 0.0
-        cb = csum[k0 - 1] / k0
-        ca = (total - csum[k0 - 1]) / (n - k0)
+        below = ones[:k0] @ c[:k0]
+        cb = below / k0
+        ca = (total - below) / (n - k0)
         w = ca - cb
-        if not np.any(w):
+        if not w.any():
             return t0
         score = c @ w - 0.5 * (ca @ ca - cb @ cb)  # > 0: looks like the +normal flank
-        q = score > 0
-        # errors of the split before index k: +flank pixels left of k, -flank right of k
-        err = np.zeros(n + 1, np.int64)
-        np.cumsum(q, out=err[1:])
-        right = np.zeros(n + 1, np.int64)
-        np.cumsum(~q[::-1], out=right[1:])
-        err += right[::-1]
-        k = int(np.argmin(err))
+        # errors of the split before index k: the +flank pixels before k plus the -flank
+        # pixels from k on, = 2 P(k) - k + (n - P(n)) with P(k) the +flank count before k
+        np.cumsum(score > 0, out=plus[1:])
+        k = int((2 * plus - ramp).argmin())
         new = t[0] if k == 0 else (t[-1] if k == n else 0.5 * (t[k - 1] + t[k]))
         done = abs(new - t0) < 0.5
         t0 = float(new)
         if done:
             break
     # sub-pixel: the discriminant changes sign smoothly across the ridge; a straight-line
-    # fit near the split gives the crossing between pixel rows
-    near = np.abs(t - t0) <= near_px
-    if near.sum() >= 6 and np.ptp(t[near]) > 0:
-        tn, sn = t[near], score[near]
+    # fit near the split gives the crossing between pixel rows (t is sorted: the pixels
+    # within near_px of the split are one slice)
+    lo = int(t.searchsorted(t0 - near_px, side="left"))
+    hi = int(t.searchsorted(t0 + near_px, side="right"))
+    if hi - lo >= 6 and t[hi - 1] > t[lo]:
+        tn, sn = t[lo:hi], score[lo:hi]
         # least-squares line sn ~ slope * tn + icpt in closed form
-        tm, sm = tn.mean(), sn.mean()
+        tm, sm = float(tn.sum()) / len(tn), float(sn.sum()) / len(sn)
         dt = tn - tm
         slope = float(dt @ (sn - sm)) / float(dt @ dt)
         icpt = sm - slope * tm

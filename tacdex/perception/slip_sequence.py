@@ -296,7 +296,7 @@ class SlipGRUFilter:
         Non-finite features are replaced by the training mean, non-finite marker values by
         0 (no evidence)."""
         x = np.asarray(x, np.float64)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             x = np.where(np.isfinite(x), x, self.model.mean)
         if markers is not None and not np.all(np.isfinite(markers)):
             markers = np.where(np.isfinite(markers), markers, 0.0)

@@ -13,7 +13,8 @@ differences of the last ``CLIP`` frames; no marker detection runs (markers passe
 
 Speed: both images are reduced once per frame (:func:`~tacdex.perception.cnn.preprocess.halve`
 feeds the refinement and the model canvas), the reference once per sensor, and the models
-run as frozen TorchScript traces (convolution and batch norm folded). Batches of frames
+run under ONNX Runtime (or as frozen TorchScript traces without it; convolution and batch
+norm folded, see :mod:`tacdex.perception.cnn.runtime`). Batches of frames
 (:meth:`CNNEstimator.estimate_contacts`, :meth:`CNNEstimator.estimate_sequence`, the
 ``dataset process`` path) run the models over the whole batch at once.
 
@@ -23,10 +24,8 @@ run as frozen TorchScript traces (convolution and batch norm folded). Batches of
 
 from __future__ import annotations
 
-import copy
 import math
 import time
-import warnings
 from collections import deque
 from pathlib import Path
 
@@ -49,6 +48,7 @@ from tacdex.perception.cnn.preprocess import (
     slip_input,
 )
 from tacdex.perception.cnn.refine import LineRefiner
+from tacdex.perception.cnn.runtime import compile_model
 from tacdex.perception.cnn.slip_temporal import TemporalSlip
 from tacdex.perception.contact import ContactEstimate, EllipseEstimate, LineEstimate
 from tacdex.perception.estimator import Estimate, Estimator
@@ -64,7 +64,6 @@ SHIPPED = {"contact": WEIGHTS_DIR / "contact.pt", "slip": WEIGHTS_DIR / "slip.pt
 TEMPORAL_PATH = WEIGHTS_DIR / "slip_temporal.npz"
 ESTIMATOR_NAMES: tuple[str, ...] = ("opencv", "cnn")
 _MASK_SCALE = 2
-_LAYOUT = torch.channels_last
 #: default per-frame switch probability of the slip-state filter (1: no filtering; see
 #: CNNEstimator)
 SLIP_SWITCH = 1.0
@@ -115,31 +114,6 @@ def _region_mask(
     return m.astype(bool)
 
 
-def _frozen(model: torch.nn.Module) -> torch.nn.Module:
-    """A frozen TorchScript trace of ``model.head_forward`` (no input checks, BN folded).
-
-    The copy runs in the channels-last layout (faster convolutions on the CPU); its inputs
-    are converted with ``contiguous(memory_format=torch.channels_last)``.
-    """
-
-    class _Plain(torch.nn.Module):
-        def __init__(self, inner: torch.nn.Module) -> None:
-            super().__init__()
-            self.inner = inner
-
-        def forward(self, x: torch.Tensor) -> torch.Tensor:
-            return self.inner.head_forward(x)
-
-    x = torch.zeros(1, model.channels, model.size, model.size).contiguous(memory_format=_LAYOUT)
-    with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # TorchScript still works
-        plain = _Plain(copy.deepcopy(model)).eval().to(memory_format=_LAYOUT)
-        traced = torch.jit.freeze(torch.jit.trace(plain, x))
-        for _ in range(3):  # the profiling runs of the TorchScript executor
-            traced(x)
-    return traced
-
-
 class CNNEstimator(Estimator):
     """Contact geometry and slip state from the learned models.
 
@@ -162,6 +136,9 @@ class CNNEstimator(Estimator):
             (:mod:`~tacdex.perception.cnn.slip_temporal`): True uses the shipped one when
             its file is there, a path loads that one, False reports the arg-max of the
             slip model's (filtered) probabilities per frame.
+        backend: the models' inference runtime (:mod:`~tacdex.perception.cnn.runtime`):
+            ``auto`` (ONNX Runtime when installed, else TorchScript), ``onnxruntime`` or
+            ``torchscript``; the chosen one is :attr:`backend`.
     """
 
     name = "cnn"
@@ -176,6 +153,7 @@ class CNNEstimator(Estimator):
         slip_class_weights: tuple[float, float, float, float] = SLIP_CLASS_WEIGHTS,
         type_bias: tuple[float, float, float, float] = CONTACT_TYPE_BIAS,
         temporal: bool | str | Path = True,
+        backend: str = "auto",
     ) -> None:
         b = np.asarray(type_bias, np.float64)
         if b.shape != (len(CONTACT_TYPES),) or not np.all(np.isfinite(b)):
@@ -193,8 +171,8 @@ class CNNEstimator(Estimator):
             contact_path or SHIPPED["contact"], "contact"
         )
         self.slip_model, self.slip_meta = load_checkpoint(slip_path or SHIPPED["slip"], "slip")
-        self._contact_fast = _frozen(self.contact_model)
-        self._slip_fast = _frozen(self.slip_model)
+        self._contact_fast, self.backend = compile_model(self.contact_model, backend)
+        self._slip_fast, _ = compile_model(self.slip_model, backend)
         self.min_markers = min_markers
         self.refiner = LineRefiner() if refine else None
         self.pre = Preprocessor(CONTACT_SIZE)
@@ -272,25 +250,24 @@ class CNNEstimator(Estimator):
             self.contact_model.size,
         ):
             self.contact_model(x)  # raises the model's InputError
-        with torch.inference_mode():
-            return self._contact_fast(x.contiguous(memory_format=_LAYOUT))
+        return torch.from_numpy(self._contact_fast(x.numpy()))
 
     def slip_probabilities(self, inputs: np.ndarray) -> np.ndarray:
         """Slip-state probabilities (B, 4) for a (B, C, S, S) batch of slip inputs.
 
         The model's softmax reweighted by ``slip_class_weights`` and renormalised.
         """
-        x = torch.from_numpy(np.ascontiguousarray(inputs, np.float32))
-        with torch.inference_mode():
-            p = torch.softmax(self._slip_fast(x.contiguous(memory_format=_LAYOUT)), 1).numpy()
-        p = p * self._class_weights
+        logits = self._slip_fast(np.ascontiguousarray(inputs, np.float32)).astype(np.float64)
+        e = np.exp(logits - logits.max(axis=1, keepdims=True))  # softmax
+        p = e * self._class_weights
         return p / np.maximum(p.sum(axis=1, keepdims=True), 1e-12)
 
     def decode_contact(
         self, out: torch.Tensor, shape: tuple[int, int], mm_per_px: float
     ) -> ContactEstimate:
         """A :class:`ContactEstimate` from one row of contact-model outputs."""
-        pres, typ, reg, lv = (t[0].numpy().astype(np.float64) for t in split_contact(out[None]))
+        row = np.asarray(out, np.float64)[None]
+        pres, typ, reg, lv = (t[0] for t in split_contact(row))
         std = np.exp(0.5 * lv)
         H, W = shape
         k = float(px_to_canvas(1.0, shape, CONTACT_SIZE))  # canvas units per px

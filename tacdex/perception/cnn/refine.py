@@ -91,6 +91,8 @@ class LineRefiner:
         self._gain = np.zeros((0, 0), np.float32)
 
     def _reference(self, rgb_ref: np.ndarray, ref_half: np.ndarray | None) -> None:
+        if ref_half is not None and ref_half is not rgb_ref and ref_half is self._ref_half:
+            return  # the caller's cached reduction of the reference, as held last time
         key = (rgb_ref.ctypes.data, rgb_ref.shape, rgb_ref[::17, ::13].tobytes())
         if key == self._ref_key:
             return
@@ -203,14 +205,15 @@ class LineRefiner:
             if above.size < cfg.min_pixels:
                 return line
             thresh = max(floor, cfg.relative * quantile(above, 0.9))
-            sel = band & (diff > thresh)
-            px, py = x[sel], y[sel]
+            # flat indices and take: a boolean mask of the 3-channel strip is ~5x slower
+            sel = np.flatnonzero(band & (diff > thresh))
+            px, py = x.take(sel), y.take(sel)
             n = len(px)
             if n < cfg.min_pixels:
                 return line
             # moments weighted by the signal: pixels that flicker across the threshold
             # with the noise carry little weight
-            wt = diff[sel]
+            wt = diff.take(sel)
             wt /= wt.sum()
             cx, cy = float(wt @ px), float(wt @ py)
             dx, dy = px - cx, py - cy
@@ -227,7 +230,8 @@ class LineRefiner:
             ca, sa = math.cos(a), math.sin(a)
             off_px = -sa * cx + ca * cy
             if it == cfg.iterations - 1:  # the ridge, once the band sits on the contact
-                off_px += ridge_offset(signed[sel], -sa * dx + ca * dy)
+                colour = np.take(signed.reshape(-1, 3), sel, axis=0)
+                off_px += ridge_offset(colour, -sa * dx + ca * dy)
         tr, det = cxx + cyy, cxx * cyy - cxy * cxy
         disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
         lam1, lam2 = tr / 2 + disc, max(tr / 2 - disc, 1e-9)

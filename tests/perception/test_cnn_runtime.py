@@ -1,0 +1,70 @@
+"""The CNNs' inference runtimes compute the eager network, and the estimator does not care
+which one it runs on."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from tacdex.errors import ConfigError
+from tacdex.perception.cnn import runtime
+from tacdex.perception.cnn.estimator import CNNEstimator
+from tacdex.perception.cnn.models import ContactCNN, SlipCNN
+
+
+@pytest.mark.parametrize("cls", [ContactCNN, SlipCNN])
+@pytest.mark.parametrize("backend", ["onnxruntime", "torchscript"])
+def test_a_compiled_model_computes_the_eager_network(cls, backend):
+    torch.manual_seed(0)
+    model = cls().eval()
+    # non-trivial batch-norm statistics, so folding them into the convolutions is tested
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+    run, name = runtime.compile_model(model, backend, threads=1)
+    assert name == backend
+    x = np.random.default_rng(1).standard_normal((5, cls.channels, cls.size, cls.size))
+    x = x.astype(np.float32)
+    with torch.inference_mode():
+        want = model(torch.from_numpy(x)).numpy()
+    for batch in (x[:1], x):  # batch 1 and a batch of 5 (dynamic batch axis)
+        got = run(batch)
+        assert got.shape == (len(batch), want.shape[1]) and got.dtype == np.float32
+        np.testing.assert_allclose(got, want[: len(batch)], rtol=1e-4, atol=1e-4)
+
+
+def test_the_estimates_do_not_depend_on_the_runtime(box_edge_slide):
+    _, frames = box_edge_slide
+    results = {}
+    for backend in ("onnxruntime", "torchscript"):
+        est = CNNEstimator(backend=backend)
+        assert est.backend == backend
+        results[backend] = [est.estimate(f) for f in frames[:12]]
+    for a, b in zip(results["onnxruntime"], results["torchscript"], strict=True):
+        assert a.contact.contact == b.contact.contact and a.contact.type == b.contact.type
+        assert a.slip.state == b.slip.state
+        if a.contact.line is not None:
+            # float32 round-off of the network outputs, carried through the refinement: far
+            # below the accuracy goals (0.5 deg, 0.1 mm medians)
+            da = (a.contact.line.angle_rad - b.contact.line.angle_rad + math.pi / 2) % math.pi
+            assert abs(math.degrees(da - math.pi / 2)) < 0.01
+            assert abs(a.contact.line.offset_m - b.contact.line.offset_m) < 1e-6
+
+
+def test_auto_prefers_onnxruntime_and_falls_back_to_torchscript(monkeypatch):
+    assert runtime.resolve_backend("auto") == "onnxruntime"  # installed with the package
+    monkeypatch.setattr(runtime, "onnxruntime_available", lambda: False)
+    assert runtime.resolve_backend("auto") == "torchscript"
+    with pytest.raises(ConfigError, match="onnxruntime"):
+        runtime.resolve_backend("onnxruntime")
+
+
+def test_unknown_runtime_or_thread_count_is_refused():
+    with pytest.raises(ConfigError, match="backend"):
+        CNNEstimator(backend="tensorrt")
+    with pytest.raises(ConfigError, match="threads"):
+        runtime.compile_model(ContactCNN().eval(), "torchscript", threads=0)
