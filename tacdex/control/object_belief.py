@@ -20,6 +20,7 @@ with a known press, as one calibrates a real sensor with a known object.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,7 +39,10 @@ def _clip(p0: np.ndarray, p1: np.ndarray, hx: float, hy: float) -> Segment | Non
     """Liang-Barsky clip of segment p0-p1 to the rectangle |x| <= hx, |y| <= hy."""
     d = p1 - p0
     t0, t1 = 0.0, 1.0
-    for p, q in ((-d[0], p0[0] + hx), (d[0], hx - p0[0]), (-d[1], p0[1] + hy), (d[1], hy - p0[1])):
+    # the tests in Python floats (the same IEEE arithmetic as numpy scalars, without their
+    # per-operation overhead)
+    x0, y0, dx, dy = float(p0[0]), float(p0[1]), float(d[0]), float(d[1])
+    for p, q in ((-dx, x0 + hx), (dx, hx - x0), (-dy, y0 + hy), (dy, hy - y0)):
         if abs(p) < 1e-15:
             if q < 0:
                 return None
@@ -101,6 +105,21 @@ def visible_edges(
     return out
 
 
+_SEEDED = threading.local()
+
+
+def _seeded(seed: int) -> np.random.Generator:
+    """``np.random.default_rng(seed)`` in the state it starts in, ~15x cheaper: a generator
+    per seed (and thread) is kept and its bit generator's start state restored."""
+    cache = _SEEDED.__dict__.setdefault("generators", {})
+    if seed not in cache:
+        bits = np.random.PCG64(seed)
+        cache[seed] = (np.random.Generator(bits), bits.state)
+    rng, state = cache[seed]
+    rng.bit_generator.state = state
+    return rng
+
+
 def ransac_lines(
     points_m: np.ndarray,
     n_lines: int = 2,
@@ -117,7 +136,7 @@ def ransac_lines(
     inliers farther than ``corner_m`` from the other lines (the imprint rounds its
     corners); a fixed ``seed`` keeps the result deterministic.
     """
-    rng = np.random.default_rng(seed)
+    rng = _seeded(seed)
     pts = np.asarray(points_m, float)
     found: list[np.ndarray] = []
     for _ in range(n_lines):
@@ -137,7 +156,7 @@ def ransac_lines(
         nx, ny = -d[:, 1], d[:, 0]
         off = a[:, 0] * nx + a[:, 1] * ny
         sub = pts[:: max(1, -(-len(pts) // score_points))]
-        dist = np.abs(np.outer(nx, sub[:, 0]) + np.outer(ny, sub[:, 1]) - off[:, None])
+        dist = np.abs(nx[:, None] * sub[:, 0] + ny[:, None] * sub[:, 1] - off[:, None])
         best = int(np.argmax(np.count_nonzero(dist < tol_m, axis=1)))
         inl = np.abs(pts[:, 0] * nx[best] + pts[:, 1] * ny[best] - off[best]) < tol_m
         if np.count_nonzero(inl) < min_points:
@@ -161,7 +180,7 @@ def ransac_lines(
 
 def _pca(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centroid and principal direction of (K, 2) points (closed-form 2 x 2 eigenvector)."""
-    c = q.mean(0)
+    c = q.sum(axis=0) / len(q)  # = q.mean(0), minus its overhead
     r = q - c
     sxx = float(r[:, 0] @ r[:, 0])
     syy = float(r[:, 1] @ r[:, 1])

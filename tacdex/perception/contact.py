@@ -21,6 +21,7 @@ from tacdex.errors import ConfigError
 from tacdex.perception.io import validate_mm_per_px, validate_pair
 from tacdex.perception.line_fit import ridge_offset, wrap_line_angle
 from tacdex.perception.markers import MarkerDetectorConfig, detect_markers_with_mask
+from tacdex.perception.order_stats import quantile
 
 CONTACT_TYPES: tuple[str, ...] = ("none", "point", "line", "patch")
 _SUM_CHANNELS = np.ones((1, 3), np.float32)
@@ -191,16 +192,6 @@ class ContactEstimate:
             "line": line,
             "ellipse": ellipse,
         }
-
-
-def quantile(values: np.ndarray, q: float) -> float:
-    """``np.percentile(values, 100 q)`` (linear interpolation) by a partial sort."""
-    pos = q * (values.size - 1)
-    k = int(pos)
-    if k + 1 >= values.size:
-        return float(np.partition(values, k)[k])
-    lo, hi = np.partition(values, (k, k + 1))[[k, k + 1]]
-    return float(lo + (pos - k) * (hi - lo))
 
 
 class ContactDetector:

@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 
 from tacdex.errors import ConfigError, InputError
 from tacdex.perception.io import validate_rgb
+from tacdex.perception.order_stats import median
 
 
 @dataclass(frozen=True)
@@ -97,16 +98,6 @@ def splat_discs(mask: np.ndarray, centres_px: np.ndarray, radius_px: float) -> n
     return mask
 
 
-def _median(values: np.ndarray) -> float:
-    """``np.median`` of a non-empty 1-D array by a partial sort."""
-    n = len(values)
-    k = n // 2
-    if n % 2:
-        return float(np.partition(values, k)[k])
-    lo, hi = np.partition(values, (k - 1, k))[[k - 1, k]]
-    return 0.5 * (float(lo) + float(hi))
-
-
 def detect_markers_with_mask(
     rgb_or_gray: np.ndarray, config: MarkerDetectorConfig | None = None
 ) -> MarkerDetection:
@@ -128,8 +119,8 @@ def detect_markers_with_mask(
     # a small fraction of the image), from every third pixel of every third row.
     hist = np.bincount(hp[::3, ::3].ravel(), minlength=256)
     cdf = np.cumsum(hist)
-    median = float(np.searchsorted(cdf, cdf[-1] * 0.5))
-    thresh = max(cfg.min_contrast, cfg.threshold_sigmas * 1.4826 * max(median, 0.5))
+    level = float(np.searchsorted(cdf, cdf[-1] * 0.5))
+    thresh = max(cfg.min_contrast, cfg.threshold_sigmas * 1.4826 * max(level, 0.5))
     _, binary = cv2.threshold(hp, thresh, 255, cv2.THRESH_BINARY)
     # 16-bit labels: an 8-connected binary image of H x W px holds at most H W / 4 blobs
     ltype = cv2.CV_16U if binary.size < 4 * 65535 else cv2.CV_32S
@@ -168,7 +159,7 @@ def detect_markers_with_mask(
     centres[:, 0] = su / sw
     centres[:, 1] = sv / sw
     good_area = area[good]
-    radius = float(np.sqrt(_median(good_area) / np.pi)) if len(good_area) else 0.0
+    radius = float(np.sqrt(median(good_area) / np.pi)) if len(good_area) else 0.0
     return MarkerDetection(centres, mask, radius)
 
 

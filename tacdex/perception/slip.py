@@ -50,6 +50,7 @@ from tacdex.errors import ConfigError
 from tacdex.perception.contact import ContactEstimate
 from tacdex.perception.marker_growth import growth_fraction
 from tacdex.perception.markers import MarkerTrack, grid_pitch_px
+from tacdex.perception.order_stats import median
 from tacdex.perception.slip_learned import (
     FEATURE_INDEX,
     FEATURES,
@@ -519,8 +520,8 @@ class SlipDetector:
                 imprint = float(math.hypot(motion[0], motion[1]))
                 est.contact_motion_px = (float(motion[0]), float(motion[1]))
                 if len(now):
-                    med = np.median(now - old, axis=0)
-                    est.marker_motion_px = (float(med[0]), float(med[1]))
+                    d = now - old
+                    est.marker_motion_px = (median(d[:, 0]), median(d[:, 1]))
         net = cur - self._contact_start[-1]
         x, fol, res, growth = frame_features(
             ref,

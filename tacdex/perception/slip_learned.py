@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from tacdex.errors import ConfigError
+from tacdex.perception.order_stats import median, quantile
 
 FEATURES: tuple[str, ...] = (
     "logn",
@@ -88,17 +89,9 @@ _PAIRS = np.array(
 )
 
 
-def quantile(values: np.ndarray, q: float) -> float:
-    """``np.percentile(values, 100 q)`` (linear interpolation) by a partial sort; 0 if empty."""
-    n = values.size
-    if n == 0:
-        return 0.0
-    pos = q * (n - 1)
-    k = int(pos)
-    if k + 1 >= n:
-        return float(np.partition(values, k)[k])
-    lo, hi = np.partition(values, (k, k + 1))[[k, k + 1]]
-    return float(lo + (pos - k) * (hi - lo))
+def _share(flags: np.ndarray) -> float:
+    """``float(np.mean(flags))`` of a bool array (the same float, without the overhead)."""
+    return np.count_nonzero(flags) / flags.size if flags.size else math.nan
 
 
 def rigid_follow(
@@ -119,7 +112,7 @@ def rigid_follow(
     shift = 0.0
     for _ in range(3):
         a, b = ref[sel], cur[sel]
-        ca, cb = a.mean(axis=0), b.mean(axis=0)
+        ca, cb = a.sum(axis=0) / len(a), b.sum(axis=0) / len(b)  # = mean, minus its overhead
         a, b = a - ca, b - cb
         ang = math.atan2(float(a[:, 0] @ b[:, 1] - a[:, 1] @ b[:, 0]), float(np.sum(a * b)))
         c, s = math.cos(ang), math.sin(ang)
@@ -127,7 +120,7 @@ def rigid_follow(
         fy = s * (ref[:, 0] - ca[0]) + c * (ref[:, 1] - ca[1]) + cb[1]
         res = np.hypot(fx - cur[:, 0], fy - cur[:, 1])
         moved = np.hypot(fx - ref[:, 0], fy - ref[:, 1])
-        shift = float(np.median(moved[sel]))
+        shift = median(moved[sel])
         tau = max(residual_px, follow_tolerance * shift)
         new_sel = res <= tau
         if new_sel.sum() < 3 or np.array_equal(new_sel, sel):
@@ -146,8 +139,8 @@ def _growth(speed: np.ndarray, dn: np.ndarray, frames: int) -> tuple[float, floa
         return float("nan"), 0.0
     rel = speed[ok] * frames / dn[ok]
     top = dn[ok] >= quantile(dn[ok], 0.7)
-    r0 = float(np.median(rel[top]))
-    return (float(np.mean(rel >= 0.7 * r0)) if r0 > 0 else 1.0), min(r0, 2.0)
+    r0 = median(rel[top])
+    return (_share(rel >= 0.7 * r0) if r0 > 0 else 1.0), min(r0, 2.0)
 
 
 def frame_features(
@@ -199,13 +192,13 @@ def frame_features(
     x[_INDEX["top_r"]] = min(top / den, 3.0)
     x[_INDEX["med_r"]] = min(med / den, 3.0)
     x[_INDEX["top_abs"]] = min(top, 5.0)
-    x[_INDEX["incfrac"]] = float(np.mean(speed >= 0.6 * top)) if top > 0.05 else 1.0
+    x[_INDEX["incfrac"]] = _share(speed >= 0.6 * top) if top > 0.05 else 1.0
     growth, x[_INDEX["relgrow"]] = _growth(speed, dn, w)
     x[_INDEX["growth"]] = 1.0 if math.isnan(growth) else growth
     dmax = quantile(dn, 0.95)
     x[_INDEX["logdmax"]] = math.log1p(dmax)
     following, res, _ = rigid_follow(ref, now, residual_px, follow_tolerance)
-    fol = float(following.mean())
+    fol = _share(following)
     x[_INDEX["follow"]] = fol
     x[_INDEX["follow_d"]] = 0.0 if prev_follow is None else fol - prev_follow
     x[_INDEX["resid_r"]] = min(float(res.max()) / max(dmax, 0.5), 2.0)
@@ -215,13 +208,13 @@ def frame_features(
         sp1 = np.hypot(now[:, 0] - prev[:, 0], now[:, 1] - prev[:, 1])
         t1 = quantile(sp1, 0.9)
         x[_INDEX["top1_r"]] = min(t1 / den, 3.0)
-        x[_INDEX["incfrac1"]] = float(np.mean(sp1 >= 0.6 * t1)) if t1 > 0.05 else 1.0
+        x[_INDEX["incfrac1"]] = _share(sp1 >= 0.6 * t1) if t1 > 0.05 else 1.0
         g1 = _growth(sp1, dn, 1)[0]
         x[_INDEX["growth1"]] = 1.0 if math.isnan(g1) else g1
     else:
         x[_INDEX["incfrac1"]] = 1.0
         x[_INDEX["growth1"]] = 1.0
-    x[_INDEX["dgrow_r"]] = min(float(np.median(speed[dn >= quantile(dn, 0.7)])) / den, 3.0)
+    x[_INDEX["dgrow_r"]] = min(median(speed[dn >= quantile(dn, 0.7)]) / den, 3.0)
     x[_INDEX["moving"]] = float(imp > 0.3 or top > 0.3)
     x[_INDEX["logcum"]] = math.log1p(net_motion_px)
     x[_INDEX["dcum"]] = min(dmax / max(net_motion_px, 0.5), 2.0)

@@ -204,10 +204,12 @@ def spread_points(
     else:
         buf, o_r, o_c = scratch
     at = ((rows + o_r) * buf.shape[1] + (cols + o_c)) * 3
+    at1, at2 = at + 1, at + 2
+    u0, u1 = np.ascontiguousarray(u[:, 0]), np.ascontiguousarray(u[:, 1])  # scatter faster
     flat = buf.reshape(-1)
-    flat[at] = u[:, 0]
-    flat[at + 1] = u[:, 1]
-    flat[at + 2] = 1.0
+    flat[at] = u0
+    flat[at1] = u1
+    flat[at2] = 1.0
     try:
         part = buf[o_r + r0 : o_r + r1, o_c + c0 : o_c + c1]
         if window is not None:
@@ -222,8 +224,8 @@ def spread_points(
     finally:
         if scratch is not None:
             flat[at] = 0.0
-            flat[at + 1] = 0.0
-            flat[at + 2] = 0.0
+            flat[at1] = 0.0
+            flat[at2] = 0.0
     inv = 1.0 / np.maximum(coarse[..., 2], np.float32(floor))
     field = np.empty((*coarse.shape[:2], 2), np.float32)
     np.multiply(coarse[..., 0], inv, out=field[..., 0])
@@ -232,6 +234,6 @@ def spread_points(
         field = _pyramid_up(field, (h, w))
     flat = field.reshape(-1)
     at = (rows * w + cols) * 2
-    flat[at] = u[:, 0]
-    flat[at + 1] = u[:, 1]
+    flat[at] = u0
+    flat[at + 1] = u1
     return field

@@ -389,3 +389,22 @@ def test_a_palm_that_starts_in_contact_backs_off_until_its_gel_clears():
     assert r.counts["approach_backoff_frames"] > 0
     assert not r.aborted and "abort_timeout" not in r.counts
     assert "press" in states and "execute" in states  # it touched, pressed and pulled
+
+
+def test_ransac_draws_what_a_fresh_seeded_generator_draws():
+    # the cached generator is reset to its seed's start state on every call, so each call
+    # samples as np.random.default_rng(seed) would, whatever ran before
+    from tacdex.control.object_belief import _seeded
+
+    for seed in (0, 1, 12345):
+        for _ in range(3):
+            want = np.random.default_rng(seed).integers(0, 500, (120, 2))
+            assert np.array_equal(_seeded(seed).integers(0, 500, (120, 2)), want)
+    pts = np.random.default_rng(3).random((400, 2)) * 0.01
+    pts[:200, 1] = 0.002  # one straight edge ...
+    pts[200:, 1] = 0.004 + 0.006 * pts[200:, 1] / 0.01  # ... clear of scattered points
+    first = ransac_lines(pts, n_lines=1)
+    _seeded(0).random(1000)  # the shared generator moved on ...
+    again = ransac_lines(pts, n_lines=1)  # ... and the same call gives the same line
+    assert len(first) == 1 and np.array_equal(first[0][0], again[0][0])
+    assert abs(first[0][0][1] - 0.002) < 1e-9 and abs(first[0][1][1]) < 1e-9

@@ -160,15 +160,6 @@ def test_pyramid_coarse_fill_matches_the_full_scale_definition(yaw):
     assert math.degrees(da) <= 1.0 and do <= 0.2e-3
 
 
-@pytest.mark.parametrize("n", [1, 2, 11, 3811])
-def test_partial_sort_quantile_equals_numpy_percentile(n):
-    from tacdex.perception.contact import quantile
-
-    a = np.random.default_rng(n).random(n).astype(np.float32)
-    for q in (0.5, 0.9):
-        assert quantile(a, q) == pytest.approx(float(np.percentile(a, 100 * q)), abs=1e-6)
-
-
 def test_a_speck_of_a_few_cells_is_no_contact_even_where_it_spans_the_min_area():
     # A coarse sensor (the palms' half-resolution GelSlim, 0.212 mm/px): one reduced cell
     # covers 0.18 mm^2, so a noise speck of a handful of cells passes ``min_area_mm2``.

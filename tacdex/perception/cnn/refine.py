@@ -26,8 +26,9 @@ import cv2
 import numpy as np
 
 from tacdex.errors import ConfigError
-from tacdex.perception.contact import LineEstimate, quantile
+from tacdex.perception.contact import LineEstimate
 from tacdex.perception.line_fit import ridge_offset, wrap_line_angle
+from tacdex.perception.order_stats import quantile
 
 
 @dataclass(frozen=True)

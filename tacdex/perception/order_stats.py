@@ -1,0 +1,46 @@
+"""Order statistics of small 1-D arrays by partial sorts (the estimators' hot paths).
+
+``np.median`` and ``np.percentile`` sort-partition too, but pay tens of microseconds of
+argument handling per call, which on arrays of a few hundred markers or pixels is most of
+their cost; these take the same partial sorts without it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def quantile(values: np.ndarray, q: float, empty: float = 0.0) -> float:
+    """The ``q`` quantile (0-1) of a 1-D array, linearly interpolated between order
+    statistics as ``np.percentile(values, 100 q)`` does; ``empty`` for an empty array."""
+    n = values.size
+    if n == 0:
+        return float(empty)
+    pos = q * (n - 1)
+    k = int(pos)
+    if k + 1 >= n:
+        return float(np.partition(values, k)[k])
+    lo, hi = np.partition(values, (k, k + 1))[[k, k + 1]]
+    return float(lo + (pos - k) * (hi - lo))
+
+
+def median(values: np.ndarray) -> float:
+    """``float(np.median(values))`` of a 1-D array, bit for bit: the middle order statistic,
+    or the mean of the two middle ones in the array's float type (in float64 for integers);
+    NaN if the array is empty or holds a NaN."""
+    n = values.size
+    if n == 0:
+        return math.nan
+    k = n // 2
+    if n % 2:
+        p = np.partition(values, (k, n - 1))  # n - 1: a NaN, if any, lands last
+        mid = p[k]
+    else:
+        p = np.partition(values, (k - 1, k, n - 1))
+        lo, hi = p[k - 1], p[k]
+        mid = (lo + hi) / 2 if values.dtype.kind == "f" else 0.5 * (float(lo) + float(hi))
+    if values.dtype.kind == "f" and math.isnan(p[-1]):
+        return math.nan
+    return float(mid)
