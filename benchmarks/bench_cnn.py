@@ -12,6 +12,8 @@ slip first, per-frame latency at batch 1 on one thread (wall and CPU time of the
 thread: the CPU figure is the one that does not grow when other jobs share the machine),
 and batched throughput on one thread: contact only (``estimate_contacts``) and contact plus
 slip (``estimate_sequence``, the ``dataset process`` path); ratios are CNN / OpenCV.
+``model_ms_batch1`` times each model alone at batch 1 under each inference runtime
+(:mod:`tacdex.perception.cnn.runtime`).
 ``line_frames_found_by_both`` compares the angle errors on the frames where both families
 found a line (the overall medians charge a family for the harder frames only it finds).
 """
@@ -109,6 +111,33 @@ def common_frames(a: np.ndarray, b: np.ndarray) -> dict[str, object]:
     }
 
 
+def model_latency(calls: int = 200) -> dict[str, dict[str, float]]:
+    """CPU ms per batch-1 call of each shipped model under each inference runtime (best of
+    three rounds of ``calls``; the runtimes interleaved, one thread)."""
+    from tacdex.perception.cnn.checkpoint import load_checkpoint
+    from tacdex.perception.cnn.estimator import SHIPPED
+    from tacdex.perception.cnn.runtime import compile_model, onnxruntime_available
+
+    backends = ["onnxruntime", "torchscript"] if onnxruntime_available() else ["torchscript"]
+    out: dict[str, dict[str, float]] = {b: {} for b in backends}
+    for kind, path in SHIPPED.items():
+        model, _ = load_checkpoint(path, kind)
+        x = np.random.default_rng(0).standard_normal((1, model.channels, model.size, model.size))
+        x = x.astype(np.float32)
+        runs = {b: compile_model(model, b, threads=1)[0] for b in backends}
+        best = dict.fromkeys(backends, math.inf)
+        for _ in range(3):
+            for b, run in runs.items():
+                run(x)
+                c0 = time.thread_time()
+                for _ in range(calls):
+                    run(x)
+                best[b] = min(best[b], (time.thread_time() - c0) / calls * 1e3)
+        for b in backends:
+            out[b][kind] = best[b]
+    return out
+
+
 def _ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or b in (None, 0) else a / b
 
@@ -167,6 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     for e in eps:
         cnn.estimate_sequence([f.rgb for f in e], e[0].rgb_ref, mm, [f.t_s for f in e])
     out["cnn_batched_sequence_frames_per_s"] = n_frames / (time.thread_time() - c0)
+    out["model_ms_batch1"] = model_latency()
     json.dump(out, sys.stdout, indent=1)
     print()
     return 0

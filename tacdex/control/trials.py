@@ -149,6 +149,10 @@ def summarise(results: list[ExecutionResult]) -> dict[str, object]:
         "pose_est_err_mm": {"median": stats([r.pose_est_err_m for r in results], 1e3)["median"]},
         "pose_est_err_deg": {"median": stats([r.pose_est_err_rad for r in results], deg)["median"]},
         "loop_hz": {"median": stats([r.loop_hz for r in results], 1.0)["median"]},
+        # simulated over wall-clock seconds: > 1 is faster than real time
+        "real_time_factor": {
+            "median": stats([r.sim_time_s / max(r.wall_s, 1e-9) for r in results], 1.0)["median"]
+        },
         "drop_rate": round(float(np.mean([r.dropped for r in results])), 4),
         "abort_rate": round(float(np.mean([r.aborted for r in results])), 4),
         "slip_events": {"median": stats([float(r.slip_events) for r in results], 1.0)["median"]},

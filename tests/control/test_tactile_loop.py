@@ -326,8 +326,12 @@ def test_cli_json_fields_on_a_short_task(monkeypatch, tmp_path):
     assert summary["n"] == 1 and summary["success_rate"] in (0.0, 1.0)
     for key in ("pos_err_mm", "rot_err_deg"):
         assert set(summary[key]) == {"median", "p95"}
-    for key in ("pose_est_err_mm", "pose_est_err_deg", "loop_hz"):
+    for key in ("pose_est_err_mm", "pose_est_err_deg", "loop_hz", "real_time_factor"):
         assert "median" in summary[key]
+    # ticks of the 240 Hz physics per wall second = 240 x (simulated / wall seconds)
+    assert summary["loop_hz"]["median"] == pytest.approx(
+        240.0 * summary["real_time_factor"]["median"], rel=1e-3
+    )
 
 
 def test_trials_in_worker_processes_match_one_process():

@@ -1,16 +1,15 @@
-"""Optional ONNX export: the graph gives the torch model's outputs (skipped without onnx)."""
+"""ONNX export: the written graph is valid ONNX and gives the torch model's outputs."""
 
 from __future__ import annotations
 
 import numpy as np
+import onnx
+import onnxruntime as ort
 import pytest
 import torch
 
 from tacdex.perception.cnn.checkpoint import save_checkpoint
 from tacdex.perception.cnn.models import ContactCNN, SlipCNN
-
-onnx = pytest.importorskip("onnx")
-ort = pytest.importorskip("onnxruntime")
 
 
 @pytest.mark.parametrize("cls", [ContactCNN, SlipCNN])

@@ -5,7 +5,9 @@
 - :class:`~tacdex.perception.cnn.estimator.CNNEstimator` runs the shipped weights
   (``weights/contact.pt``, ``weights/slip.pt``, produced by
   ``benchmarks/train_shipped_cnn.sh``);
-- ``tacdex train contact|slip`` (:mod:`tacdex.perception.cnn.train`) trains new ones.
+- ``tacdex train contact|slip`` (:mod:`tacdex.perception.cnn.train`) trains new ones;
+- :mod:`~tacdex.perception.cnn.runtime` runs a loaded model for inference (ONNX Runtime,
+  or TorchScript without it).
 
 torch is imported only when one of these is used.
 """
