@@ -12,7 +12,7 @@ import torch
 from tacdex.errors import ConfigError
 from tacdex.perception.cnn import runtime
 from tacdex.perception.cnn.estimator import CNNEstimator
-from tacdex.perception.cnn.models import ContactCNN, SlipCNN
+from tacdex.perception.cnn.models import CONTACT_OUTPUTS, ContactCNN, SlipCNN
 
 
 @pytest.mark.parametrize("cls", [ContactCNN, SlipCNN])
@@ -68,3 +68,17 @@ def test_unknown_runtime_or_thread_count_is_refused():
         CNNEstimator(backend="tensorrt")
     with pytest.raises(ConfigError, match="threads"):
         runtime.compile_model(ContactCNN().eval(), "torchscript", threads=0)
+
+
+def test_auto_falls_back_to_torchscript_when_the_export_fails(monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("no exporter in this torch")
+
+    monkeypatch.setattr(runtime, "onnx_bytes", broken)
+    model = ContactCNN().eval()
+    with pytest.warns(RuntimeWarning, match="no exporter"):
+        run, name = runtime.compile_model(model, "auto", threads=1)
+    out = run(np.zeros((1, ContactCNN.channels, ContactCNN.size, ContactCNN.size), np.float32))
+    assert name == "torchscript" and out.shape == (1, CONTACT_OUTPUTS)
+    with pytest.raises(RuntimeError, match="no exporter"):  # asked for by name: no fallback
+        runtime.compile_model(model, "onnxruntime", threads=1)

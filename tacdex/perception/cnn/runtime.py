@@ -136,12 +136,24 @@ def compile_model(
 
     Returns:
         ``(run, name)``: ``run`` maps a (B, C, S, S) float32 array of preprocessed inputs
-        to the raw (B, outputs) float32 array; ``name`` is the concrete backend.
+        to the raw (B, outputs) float32 array; ``name`` is the concrete backend. With
+        ``auto``, a model ONNX Runtime cannot take (its export or session fails) runs on
+        TorchScript, with a ``RuntimeWarning`` naming the cause.
     """
     name = resolve_backend(backend)
     n = int(threads) if threads is not None else torch.get_num_threads()
     if n < 1:
         raise ConfigError("threads", threads, "an integer >= 1")
     if name == "onnxruntime":
-        return _onnxruntime(model, n), name
-    return _torchscript(model), name
+        try:
+            return _onnxruntime(model, n), name
+        except Exception as exc:  # e.g. a torch release without this exporter
+            if backend != "auto":
+                raise
+            warnings.warn(
+                f"ONNX Runtime unavailable for this model ({type(exc).__name__}: {exc}); "
+                "running it with TorchScript",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+    return _torchscript(model), "torchscript"
