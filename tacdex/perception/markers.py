@@ -60,7 +60,7 @@ class MarkerDetectorConfig:
 
 
 def to_gray(rgb: np.ndarray) -> np.ndarray:
-    """Grey level (uint8) of an RGB image: the channel mean, equal weights."""
+    """Grey level (uint8) of an RGB image: OpenCV's luma, 0.299 R + 0.587 G + 0.114 B."""
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
 
 
