@@ -93,7 +93,7 @@ def _run(code: str, tree: Path) -> str:
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=tree
     )
     if out.returncode != 0:
-        raise SystemExit(f"render failed in {tree}:\n{out.stderr[-2000:]}")
+        raise SystemExit(f"run failed in {tree}:\n{out.stderr[-2000:]}")
     return out.stdout.strip().splitlines()[-1]
 
 
