@@ -352,12 +352,19 @@ def execute(
     (``threadpoolctl``), since its threads for the frame-sized vector products of the
     renderer and the estimators only wait for each other, and for any other process on
     the machine (on this 2-core machine with one core busy, a grasp ran at 0.44-0.68x real
-    time with the default threads and 1.02x with one).
+    time with the default threads and 1.02x with one); so is OpenCV's thread pool, which
+    the same frames do not repay either (results are the same with either count).
     """
+    import cv2
     from threadpoolctl import threadpool_limits
 
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _execute(world, task, config, hook)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            return _execute(world, task, config, hook)
+    finally:
+        cv2.setNumThreads(threads)
 
 
 def _execute(
