@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from tacdex.errors import ConfigError
-from tacdex.perception.io import validate_mm_per_px, validate_pair
+from tacdex.perception.io import reference_key, validate_mm_per_px, validate_pair
 from tacdex.perception.line_fit import ridge_offset, wrap_line_angle
 from tacdex.perception.markers import MarkerDetectorConfig, detect_markers_with_mask
 from tacdex.perception.order_stats import quantile
@@ -230,7 +230,7 @@ class ContactDetector:
         return self._reduce(cv2.bitwise_not(marker_mask)).astype(np.float32) / 255
 
     def _reference(self, rgb_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        key = (rgb_ref.ctypes.data, rgb_ref.shape, rgb_ref[::17, ::13].tobytes())
+        key = reference_key(rgb_ref)
         if key != self._ref_key or self._ref_proc is None:
             ref = self._reduce(rgb_ref)
             bright = cv2.GaussianBlur(ref.astype(np.float32).mean(axis=2), (0, 0), 8.0)

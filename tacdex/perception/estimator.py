@@ -20,7 +20,7 @@ import numpy as np
 
 from tacdex.errors import InputError
 from tacdex.perception.contact import ContactConfig, ContactDetector, ContactEstimate
-from tacdex.perception.io import validate_inputs
+from tacdex.perception.io import reference_key, validate_inputs
 from tacdex.perception.markers import (
     MarkerDetectorConfig,
     MarkerTrack,
@@ -141,7 +141,7 @@ class OpenCVEstimator(Estimator):
         self.slip.reset()
 
     def _tracker_for(self, rgb_ref: np.ndarray) -> MarkerTracker | None:
-        key = (rgb_ref.ctypes.data, rgb_ref.shape, rgb_ref[::17, ::13].tobytes())
+        key = reference_key(rgb_ref)
         if key != self._ref_key:
             ref = detect_markers_with_mask(rgb_ref, self.marker_config).centroids_px
             self._tracker = MarkerTracker(ref) if len(ref) >= self.min_markers else None

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.fft import dctn, dstn, idctn, idstn
 
 from tacdex.errors import ConfigError, InputError
-from tacdex.perception.io import validate_mm_per_px, validate_pair
+from tacdex.perception.io import reference_key, validate_mm_per_px, validate_pair
 from tacdex.perception.markers import detect_markers_with_mask
 from tacdex.sim.frame import TactileFrame
 
@@ -247,7 +247,7 @@ class IndentationEstimator:
         """Indentation (mm, >= 0) at every pixel (H x W float32)."""
         rgb, rgb_ref = validate_pair(rgb, rgb_ref)
         mm = validate_mm_per_px(mm_per_px)
-        key = (rgb_ref.ctypes.data, rgb_ref.shape, rgb_ref[::17, ::13].tobytes())
+        key = reference_key(rgb_ref)
         if key != self._ref_key:
             self._ref_markers = detect_markers_with_mask(rgb_ref).mask > 0
             self._ref_key = key

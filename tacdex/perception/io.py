@@ -22,6 +22,13 @@ IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".ti
 VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".avi", ".mov", ".mkv", ".webm")
 
 
+def reference_key(image: np.ndarray) -> tuple[int, tuple[int, ...], bytes]:
+    """A cheap identity of a reference image, for caches of work derived from it: its
+    buffer address, shape and a sparse sample of its pixels (every 17th row, 13th column),
+    so a different array, or the same buffer refilled with another image, is told apart."""
+    return (image.ctypes.data, image.shape, image[::17, ::13].tobytes())
+
+
 def validate_rgb(image: object, name: str = "image") -> np.ndarray:
     """Check that ``image`` is a non-empty, finite H x W x 3 uint8 RGB array and return it.
 

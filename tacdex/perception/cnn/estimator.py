@@ -52,7 +52,7 @@ from tacdex.perception.cnn.runtime import compile_model
 from tacdex.perception.cnn.slip_temporal import TemporalSlip
 from tacdex.perception.contact import ContactEstimate, EllipseEstimate, LineEstimate
 from tacdex.perception.estimator import Estimate, Estimator
-from tacdex.perception.io import validate_inputs, validate_mm_per_px, validate_pair
+from tacdex.perception.io import reference_key, validate_inputs, validate_mm_per_px, validate_pair
 from tacdex.perception.markers import MarkerTrack, MarkerTracker, detect_markers
 from tacdex.perception.slip import SlipEstimate
 from tacdex.sim.frame import SlipState
@@ -209,7 +209,7 @@ class CNNEstimator(Estimator):
 
     def _reference(self, rgb_ref: np.ndarray) -> np.ndarray:
         """Prepare a (validated) reference once; returns it at half resolution."""
-        key = (rgb_ref.ctypes.data, rgb_ref.shape, rgb_ref[::17, ::13].tobytes())
+        key = reference_key(rgb_ref)
         if key != self._half_key or self._ref_half is None:
             self._ref_half = halve(rgb_ref) if min(rgb_ref.shape[:2]) >= 64 else rgb_ref
             self._half_key = key
@@ -227,7 +227,7 @@ class CNNEstimator(Estimator):
         pts = np.asarray(markers_px, np.float64)
         if pts.ndim != 2 or pts.shape[1] != 2 or not np.all(np.isfinite(pts)):
             raise InputError(f"markers_px must be a finite (M, 2) array, got {pts.shape}")
-        key = (rgb_ref.ctypes.data, rgb_ref.shape, rgb_ref[::17, ::13].tobytes())
+        key = reference_key(rgb_ref)
         if key != self._ref_key:
             ref = detect_markers(rgb_ref)
             self._tracker = MarkerTracker(ref) if len(ref) >= self.min_markers else None

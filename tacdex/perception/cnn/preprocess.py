@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 
 from tacdex.errors import InputError
-from tacdex.perception.io import validate_mm_per_px, validate_pair
+from tacdex.perception.io import reference_key, validate_mm_per_px, validate_pair
 
 CONTACT_SIZE = 80
 CONTACT_CHANNELS = 4
@@ -113,7 +113,7 @@ class Preprocessor:
 
     def set_reference(self, rgb_ref: np.ndarray) -> None:
         """Reduce a (validated) reference image unless it is the one already held."""
-        key = (rgb_ref.ctypes.data, rgb_ref.shape, rgb_ref[::17, ::13].tobytes())
+        key = reference_key(rgb_ref)
         if key == self._key:
             return
         fit = fit_shape(rgb_ref.shape[:2], self.size)

@@ -27,6 +27,7 @@ import numpy as np
 
 from tacdex.errors import ConfigError
 from tacdex.perception.contact import LineEstimate
+from tacdex.perception.io import reference_key
 from tacdex.perception.line_fit import ridge_offset, wrap_line_angle
 from tacdex.perception.order_stats import quantile
 
@@ -94,7 +95,7 @@ class LineRefiner:
     def _reference(self, rgb_ref: np.ndarray, ref_half: np.ndarray | None) -> None:
         if ref_half is not None and ref_half is not rgb_ref and ref_half is self._ref_half:
             return  # the caller's cached reduction of the reference, as held last time
-        key = (rgb_ref.ctypes.data, rgb_ref.shape, rgb_ref[::17, ::13].tobytes())
+        key = reference_key(rgb_ref)
         if key == self._ref_key:
             return
         half = ref_half if ref_half is not None else _halve(rgb_ref)
