@@ -138,7 +138,8 @@ class CNNEstimator(Estimator):
             slip model's (filtered) probabilities per frame.
         backend: the models' inference runtime (:mod:`~tacdex.perception.cnn.runtime`):
             ``auto`` (ONNX Runtime when installed, else TorchScript), ``onnxruntime`` or
-            ``torchscript``; the chosen one is :attr:`backend`.
+            ``torchscript``; the chosen one is :attr:`backend` (``contact+slip`` runtimes
+            if ``auto`` had to fall back for one model only).
     """
 
     name = "cnn"
@@ -171,8 +172,10 @@ class CNNEstimator(Estimator):
             contact_path or SHIPPED["contact"], "contact"
         )
         self.slip_model, self.slip_meta = load_checkpoint(slip_path or SHIPPED["slip"], "slip")
-        self._contact_fast, self.backend = compile_model(self.contact_model, backend)
-        self._slip_fast, _ = compile_model(self.slip_model, backend)
+        self._contact_fast, contact_rt = compile_model(self.contact_model, backend)
+        self._slip_fast, slip_rt = compile_model(self.slip_model, backend)
+        # ``auto`` falls back per model; name both when they ended up on different runtimes
+        self.backend = contact_rt if contact_rt == slip_rt else f"{contact_rt}+{slip_rt}"
         self.min_markers = min_markers
         self.refiner = LineRefiner() if refine else None
         self.pre = Preprocessor(CONTACT_SIZE)
