@@ -82,3 +82,17 @@ def test_auto_falls_back_to_torchscript_when_the_export_fails(monkeypatch):
     assert name == "torchscript" and out.shape == (1, CONTACT_OUTPUTS)
     with pytest.raises(RuntimeError, match="no exporter"):  # asked for by name: no fallback
         runtime.compile_model(model, "onnxruntime", threads=1)
+
+
+def test_the_estimator_names_both_runtimes_when_one_model_fell_back(monkeypatch):
+    real = runtime.onnx_bytes
+
+    def slip_fails(model, *args, **kwargs):
+        if isinstance(model, SlipCNN):
+            raise RuntimeError("no exporter for this model")
+        return real(model, *args, **kwargs)
+
+    monkeypatch.setattr(runtime, "onnx_bytes", slip_fails)
+    with pytest.warns(RuntimeWarning, match="no exporter"):
+        est = CNNEstimator()
+    assert est.backend == "onnxruntime+torchscript"
