@@ -8,6 +8,11 @@ faces; random sizes, poses and press depths from ``--seed``; GelSlim 3.0 with im
 vignetting and uneven light) and prints one JSON object: per kind, the medians of the
 correlation of the estimated and true depth maps, the rms depth error over the indented
 pixels (mm), the peak depth's relative error, and the per-frame latency (ms, one thread).
+
+``ball_images``: the same figures with the model a real sensor's user would make, from
+images only (``tacdex calibrate-indentation``): five presses of one 5 mm ball on the sensor
+of each held-out frame (:func:`~tacdex.perception.indentation.ball_press_frames`), each
+circle found in its image (:mod:`tacdex.perception.ball_press`), no true depth used.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ import time
 import cv2
 import numpy as np
 
-from tacdex.perception.indentation import IndentationEstimator
+from tacdex.perception.indentation import IndentationEstimator, ball_press_frames
 from tacdex.sim.config import ImageOptions, gelslim3
 from tacdex.sim.scripted import ScriptedPress
 from tacdex.sim.sensor_model import GelSlimModel
@@ -51,6 +56,29 @@ def _press(kind: str, rng: np.random.Generator) -> ScriptedPress:
     )
 
 
+BALL_MM = 5.0
+
+
+def _scores(depth: np.ndarray, true: np.ndarray) -> tuple[float, float, float]:
+    """Correlation, rms error over the indented pixels (mm), peak's relative error."""
+    inside = true > 0.02
+    return (
+        float(np.corrcoef(depth.ravel(), true.ravel())[0, 1]),
+        float(np.sqrt(np.mean((depth - true)[inside] ** 2))),
+        float(abs(depth.max() - true.max()) / true.max()),
+    )
+
+
+def _summary(scores: list[tuple[float, float, float]]) -> dict[str, float]:
+    corr, rms, peak = np.array(scores).T
+    return {
+        "correlation_median": float(np.median(corr)),
+        "correlation_min": float(np.min(corr)),
+        "rms_error_mm_median": float(np.median(rms)),
+        "peak_rel_error_median": float(np.median(peak)),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
@@ -68,27 +96,29 @@ def main() -> None:
         "calibration_rms_slope_error": est.model.rms_slope_error,
     }
     rng = np.random.default_rng([args.seed, 7])
+    out["ball_images"] = {"ball_diameter_mm": BALL_MM}
     for kind in ("sphere", "cylinder", "box_edge", "box_face"):
-        corr, rms, peak, ms = [], [], [], []
+        scores: dict[str, list[tuple[float, float, float]]] = {"truth": [], "ball": []}
+        ms = []
         for i in range(args.n):
             sc = _press(kind, rng)
-            model = GelSlimModel(gelslim3(), ImageOptions.noisy(), seed=args.seed * 100 + i)
+            seed = args.seed * 100 + i
+            model = GelSlimModel(gelslim3(), ImageOptions.noisy(), seed=seed)
             f = model.render(sc.shape, sc.poses()[-1], sc.friction)
             c0 = time.thread_time()
             depth = est.estimate(f.rgb, f.rgb_ref, f.mm_per_px)
             ms.append((time.thread_time() - c0) * 1e3)
-            true = f.depth_mm
-            inside = true > 0.02
-            corr.append(float(np.corrcoef(depth.ravel(), true.ravel())[0, 1]))
-            rms.append(float(np.sqrt(np.mean((depth - true)[inside] ** 2))))
-            peak.append(float(abs(depth.max() - true.max()) / true.max()))
-        out[kind] = {
-            "correlation_median": float(np.median(corr)),
-            "correlation_min": float(np.min(corr)),
-            "rms_error_mm_median": float(np.median(rms)),
-            "peak_rel_error_median": float(np.median(peak)),
-            "latency_cpu_ms_median": float(np.median(ms)),
-        }
+            scores["truth"].append(_scores(depth, f.depth_mm))
+            balls = ball_press_frames(BALL_MM, seed=seed)  # the same sensor's session
+            ball_est, _ = IndentationEstimator.from_ball_presses(
+                [b.rgb for b in balls], balls[0].rgb_ref, f.mm_per_px, BALL_MM
+            )
+            scores["ball"].append(
+                _scores(ball_est.estimate(f.rgb, f.rgb_ref, f.mm_per_px), f.depth_mm)
+            )
+        out[kind] = _summary(scores["truth"])
+        out[kind]["latency_cpu_ms_median"] = float(np.median(ms))
+        out["ball_images"][kind] = _summary(scores["ball"])
     print(json.dumps(out, indent=1))
 
 

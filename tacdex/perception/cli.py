@@ -1,4 +1,5 @@
-"""``tacdex estimate``, ``tacdex calibrate`` and ``tacdex eval``: the perception commands."""
+"""``tacdex estimate``, ``tacdex calibrate``, ``tacdex calibrate-indentation`` and ``tacdex eval``:
+the perception commands."""
 
 from __future__ import annotations
 
@@ -7,8 +8,12 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tacdex.errors import ConfigError, InputError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,13 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("image", nargs="?", help="PNG/JPEG tactile image")
     p.add_argument("--reference", required=True, help="no-contact reference image (PNG/JPEG)")
     p.add_argument("--sequence", help="folder of images (sorted by name) or a video file")
-    p.add_argument(
-        "--mm-per-px",
-        type=float,
-        default=None,
-        help="image scale (default 0.106, GelSlim 3.0, or the calibration's)",
-    )
-    p.add_argument("--calibration", help="CAL.json from `tacdex calibrate --out`: rectify first")
+    _add_scale_arguments(p)
     p.add_argument("--fps", type=float, default=90.0, help="frame rate of --sequence (Hz)")
     p.add_argument("--json", action="store_true", help="print JSON (one line per frame)")
     p.add_argument(
@@ -37,7 +36,33 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="opencv",
         help="estimator family (default opencv, the most accurate on the held-out suite)",
     )
+    p.add_argument(
+        "--indentation",
+        metavar="MODEL.npz",
+        help="also reconstruct the indentation map of IMAGE with this photometric model "
+        "(from `tacdex calibrate-indentation --out`)",
+    )
+    p.add_argument(
+        "--depth-out",
+        metavar="DEPTH.npy",
+        help="with --indentation: write the map there (H x W float32, mm)",
+    )
     p.set_defaults(func=cmd_estimate)
+
+    g = sub.add_parser(
+        "calibrate-indentation",
+        help="photometric indentation model of a real sensor from ball presses",
+        description="Fit the colour-to-slope map of a GelSight-family sensor from images of a "
+        "ball of known diameter pressed into its gel (one press per image, clear of the "
+        "border), against the no-contact --reference image.",
+    )
+    g.add_argument("images", nargs="+", metavar="BALL_IMAGE", help="PNG/JPEG ball presses")
+    g.add_argument("--reference", required=True, help="no-contact reference image (PNG/JPEG)")
+    g.add_argument("--ball-diameter-mm", type=float, required=True, help="ball diameter (mm)")
+    _add_scale_arguments(g)
+    g.add_argument("--out", required=True, metavar="MODEL.npz", help="write the model here")
+    g.add_argument("--json", action="store_true", help="print the fit as one JSON object")
+    g.set_defaults(func=cmd_calibrate_indentation)
 
     c = sub.add_parser(
         "calibrate",
@@ -76,6 +101,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.set_defaults(func=cmd_eval)
 
 
+def _add_scale_arguments(p: argparse.ArgumentParser) -> None:
+    """``--mm-per-px`` and ``--calibration``, shared by the commands that read real images."""
+    p.add_argument(
+        "--mm-per-px",
+        type=float,
+        default=None,
+        help="image scale (default 0.106, GelSlim 3.0, or the calibration's)",
+    )
+    p.add_argument("--calibration", help="CAL.json from `tacdex calibrate --out`: rectify first")
+
+
 def _scale(args: argparse.Namespace, cal: object | None) -> float:
     if args.mm_per_px is not None:
         return float(args.mm_per_px)
@@ -86,23 +122,58 @@ def _scale(args: argparse.Namespace, cal: object | None) -> float:
     return gelslim3().mm_per_px
 
 
+def _reference_and_scale(args: argparse.Namespace) -> tuple[object | None, np.ndarray, float]:
+    """The calibration (or None), the rectified reference image and the image scale."""
+    from tacdex.perception.calibration import Calibration
+    from tacdex.perception.io import read_image
+
+    if args.mm_per_px is not None and not args.mm_per_px > 0:
+        raise ConfigError("--mm-per-px", args.mm_per_px, "a scale > 0 (mm per pixel)")
+    cal = Calibration.load(args.calibration) if args.calibration else None
+    ref = read_image(args.reference)
+    if cal is not None:
+        ref = cal.rectify(ref)
+    return cal, ref, _scale(args, cal)
+
+
+def _indentation_json(
+    args: argparse.Namespace, img: np.ndarray, ref: np.ndarray, scale: float
+) -> dict[str, object]:
+    """``--indentation``: the map's summary (and ``--depth-out``, written via a temporary
+    name)."""
+    import numpy as np
+
+    from tacdex.perception.indentation import GradientModel, IndentationEstimator
+
+    depth = IndentationEstimator(GradientModel.load(args.indentation)).estimate(img, ref, scale)
+    if args.depth_out:
+        out = Path(args.depth_out)
+        tmp = out.with_name(out.name + ".tmp.npy")
+        np.save(tmp, depth)
+        tmp.replace(out)
+    return {
+        "max_mm": round(float(depth.max()), 4),
+        "volume_mm3": round(float(depth.sum(dtype=np.float64)) * scale * scale, 4),
+        "depth_out": args.depth_out,
+    }
+
+
 def cmd_estimate(args: argparse.Namespace) -> int:
     """Run ``tacdex estimate``."""
-    from tacdex.perception.calibration import Calibration
     from tacdex.perception.cnn import load_estimator
     from tacdex.perception.io import iter_sequence, read_image
 
     if (args.image is None) == (args.sequence is None):
         raise InputError("give either IMAGE or --sequence DIR_OR_VIDEO (exactly one)")
-    if args.mm_per_px is not None and not args.mm_per_px > 0:
-        raise ConfigError("--mm-per-px", args.mm_per_px, "a scale > 0 (mm per pixel)")
     if not args.fps > 0:
         raise ConfigError("--fps", args.fps, "a frame rate > 0 (Hz)")
-    cal = Calibration.load(args.calibration) if args.calibration else None
-    ref = read_image(args.reference)
-    if cal is not None:
-        ref = cal.rectify(ref)
-    scale = _scale(args, cal)
+    if args.indentation and args.image is None:
+        raise InputError("--indentation reconstructs one IMAGE, not a --sequence")
+    if args.depth_out and not args.indentation:
+        raise InputError("--depth-out needs --indentation MODEL.npz")
+    if args.depth_out and not args.depth_out.endswith(".npy"):
+        raise ConfigError("--depth-out", args.depth_out, "a .npy file name")
+    cal, ref, scale = _reference_and_scale(args)
     est = load_estimator(args.estimator)
     if args.image is not None:
         img = read_image(args.image)
@@ -112,6 +183,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         out = e.contact.to_json()
         out["markers"] = None if e.markers is None else int(e.markers.found.sum())
         out["mm_per_px"] = scale
+        if args.indentation:
+            out["indentation"] = _indentation_json(args, img, ref, scale)
         if args.json:
             print(json.dumps(out))
         else:
@@ -176,6 +249,45 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         )
         if args.out:
             print(f"saved {Path(args.out)}")
+    return 0
+
+
+def cmd_calibrate_indentation(args: argparse.Namespace) -> int:
+    """Run ``tacdex calibrate-indentation``."""
+    from tacdex.perception.ball_press import find_ball_press
+    from tacdex.perception.indentation import fit_gradient_model
+    from tacdex.perception.io import read_image
+
+    d = args.ball_diameter_mm
+    if not (math.isfinite(d) and d > 0):
+        raise ConfigError("--ball-diameter-mm", d, "a ball diameter > 0 (mm)")
+    if not args.out.endswith(".npz"):
+        raise ConfigError("--out", args.out, "a .npz file name")
+    cal, ref, scale = _reference_and_scale(args)
+    presses = []
+    for path in args.images:
+        img = read_image(path)
+        if cal is not None:
+            img = cal.rectify(img)
+        try:
+            presses.append(find_ball_press(img, ref, scale, d))
+        except InputError as exc:
+            raise InputError(f"{path}: {exc}") from None
+    model = fit_gradient_model(presses)
+    model.save(args.out)
+    out = {
+        "presses": [{"image": p, **b.to_json()} for p, b in zip(args.images, presses, strict=True)],
+        "ball_diameter_mm": d,
+        "mm_per_px": scale,
+        "rms_slope_error": round(model.rms_slope_error, 5),
+        "out": args.out,
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for p in out["presses"]:
+            print(f"{p['image']}: contact radius {p['radius_mm']:.3f} mm at {p['centre_px']} px")
+        print(f"rms slope error {out['rms_slope_error']:.4f}; saved {args.out}")
     return 0
 
 

@@ -34,6 +34,7 @@ from tacdex.perception.markers import detect_markers_with_mask
 from tacdex.sim.frame import TactileFrame
 
 if TYPE_CHECKING:
+    from tacdex.perception.ball_press import BallPress
     from tacdex.sim.config import ImageOptions, SensorConfig
 
 #: number of polynomial terms of the colour features (1, 3 linear, 6 quadratic)
@@ -64,9 +65,18 @@ def _terms(d: np.ndarray) -> np.ndarray:
     return np.stack([one, r, g, b, r * r, g * g, b * b, r * g, r * b, g * b], axis=-1)
 
 
-def _marker_pixels(rgb: np.ndarray, rgb_ref: np.ndarray) -> np.ndarray:
+def marker_pixels(rgb: np.ndarray, rgb_ref: np.ndarray) -> np.ndarray:
     """Pixels covered by a marker dot in the frame or in the reference (H x W bool)."""
     return (detect_markers_with_mask(rgb).mask > 0) | (detect_markers_with_mask(rgb_ref).mask > 0)
+
+
+def fill_hidden(values: np.ndarray, hidden: np.ndarray, sigma_px: float = FILL_PX) -> np.ndarray:
+    """``values`` (H x W float32, in place) with the ``hidden`` pixels replaced by their
+    clear neighbours' mean (a normalised Gaussian convolution of width ``sigma_px``)."""
+    clear = (~hidden).astype(np.float32)
+    weight = np.maximum(cv2.GaussianBlur(clear, (0, 0), sigma_px), np.float32(1e-3))
+    values[hidden] = (cv2.GaussianBlur(values * clear, (0, 0), sigma_px) / weight)[hidden]
+    return values
 
 
 @dataclass(frozen=True)
@@ -113,27 +123,38 @@ class GradientModel:
 
 
 def fit_gradient_model(
-    frames: Iterable[TactileFrame], rng: np.random.Generator | None = None
+    frames: Iterable[TactileFrame | BallPress], rng: np.random.Generator | None = None
 ) -> GradientModel:
-    """Fit the colour-to-slope map to frames with a known indentation (``depth_mm``).
+    """Fit the colour-to-slope map to presses with known slopes.
 
-    The fit uses every indented pixel and its 4-pixel rim not covered by a marker, plus a
-    random 2 % of the flat gel (slope 0), drawn from ``rng`` (default: seed 0).
+    Each item is either a simulated frame with its true indentation (``depth_mm``: every
+    indented pixel and its 4-pixel rim are used) or a ball press found in a real image
+    (:func:`tacdex.perception.ball_press.find_ball_press`: the pixels inside its contact
+    circle). Pixels covered by a marker are left out; a random 2 % of the flat gel (slope 0)
+    is added, drawn from ``rng`` (default: seed 0).
     """
     rng = rng if rng is not None else np.random.default_rng(0)
     xs, ys = [], []
     rim = np.ones((9, 9), np.uint8)
     for f in frames:
         rgb, ref = validate_pair(f.rgb, f.rgb_ref)
-        mm = validate_mm_per_px(f.mm_per_px)
-        depth = np.asarray(f.depth_mm, np.float64)
-        if depth.shape != rgb.shape[:2] or not np.all(np.isfinite(depth)):
-            raise InputError(f"depth_mm must be a finite {rgb.shape[:2]} map")
-        dv, du = np.gradient(depth)  # mm per px
-        du, dv = du / mm, dv / mm  # dimensionless slopes
-        near = cv2.dilate((depth > _INDENTED_MM).astype(np.uint8), rim) > 0
-        clear = ~_marker_pixels(rgb, ref)
-        use = (near | (rng.random(near.shape) < 0.02)) & clear
+        known = getattr(f, "known", None)
+        if known is not None:  # a ball press: slopes inside its circle, flat far outside
+            du, dv = f.du, f.dv
+            near = f.inside
+            flat = known & ~near
+        else:
+            mm = validate_mm_per_px(f.mm_per_px)
+            depth = np.asarray(f.depth_mm, np.float64)
+            if depth.shape != rgb.shape[:2] or not np.all(np.isfinite(depth)):
+                raise InputError(f"depth_mm must be a finite {rgb.shape[:2]} map")
+            dv, du = np.gradient(depth)  # mm per px
+            du, dv = du / mm, dv / mm  # dimensionless slopes
+            near = cv2.dilate((depth > _INDENTED_MM).astype(np.uint8), rim) > 0
+            flat = None
+        clear = ~marker_pixels(rgb, ref)
+        sample = rng.random(near.shape) < 0.02
+        use = (near | (sample if flat is None else sample & flat)) & clear
         xs.append(_terms(_colour_change(rgb, ref))[use])
         ys.append(np.stack([du[use], dv[use]], axis=-1))
     if not xs or not any((np.abs(y) > 1e-6).any() for y in ys):
@@ -176,6 +197,41 @@ def calibration_frames(
             "sphere", (dia,), (0.0, 0.0, 0.0), offset_m=(x * 1e-3, y * 1e-3), press_m=press * 1e-3
         )
         model = GelSlimModel(config, options, seed=seed * 1000 + i)
+        out.append(model.render(sc.shape, sc.poses()[-1], sc.friction))
+    return out
+
+
+#: one calibration ball's presses: contact centre (x, y) in S (mm) and press depth (mm)
+BALL_SPOTS: tuple[tuple[tuple[float, float], float], ...] = (
+    ((0.0, 0.0), 0.5),
+    ((5.0, -4.0), 0.7),
+    ((-6.0, 3.0), 0.9),
+    ((4.0, 5.0), 0.6),
+    ((-4.0, -5.0), 0.8),
+)
+
+
+def ball_press_frames(
+    diameter_mm: float = 5.0,
+    config: SensorConfig | None = None,
+    options: ImageOptions | None = None,
+    seed: int = 0,
+    spots: tuple[tuple[tuple[float, float], float], ...] = BALL_SPOTS,
+) -> list[TactileFrame]:
+    """A real sensor's calibration session, simulated: one ball of ``diameter_mm`` pressed
+    at each of ``spots`` into one sensor ``config`` (default GelSlim 3.0; so one reference
+    image) with image ``options`` (default: noisy), the gel at rest between presses."""
+    from tacdex.sim.config import ImageOptions, gelslim3
+    from tacdex.sim.scripted import ScriptedPress
+    from tacdex.sim.sensor_model import GelSlimModel
+
+    model = GelSlimModel(config or gelslim3(), options or ImageOptions.noisy(), seed=seed)
+    out = []
+    for (x, y), press in spots:
+        sc = ScriptedPress(
+            "sphere", (diameter_mm,), offset_m=(x * 1e-3, y * 1e-3), press_m=press * 1e-3
+        )
+        model.reset()
         out.append(model.render(sc.shape, sc.poses()[-1], sc.friction))
     return out
 
@@ -243,6 +299,25 @@ class IndentationEstimator:
         """An estimator fitted on :func:`calibration_frames` of the simulated ``config``."""
         return cls(fit_gradient_model(calibration_frames(config, seed=seed)))
 
+    @classmethod
+    def from_ball_presses(
+        cls,
+        images: Iterable[np.ndarray],
+        rgb_ref: np.ndarray,
+        mm_per_px: float,
+        diameter_mm: float,
+    ) -> tuple[IndentationEstimator, list[BallPress]]:
+        """An estimator calibrated on a real sensor's images of a ball of ``diameter_mm``
+        pressed into its gel (one press per image, anywhere clear of the border), against
+        the no-contact ``rgb_ref``; also returns the presses found
+        (:func:`tacdex.perception.ball_press.find_ball_press`)."""
+        from tacdex.perception.ball_press import find_ball_press
+
+        presses = [find_ball_press(im, rgb_ref, mm_per_px, diameter_mm) for im in images]
+        if not presses:
+            raise InputError("calibration needs at least one image of a ball press")
+        return cls(fit_gradient_model(presses)), presses
+
     def estimate(self, rgb: np.ndarray, rgb_ref: np.ndarray, mm_per_px: float) -> np.ndarray:
         """Indentation (mm, >= 0) at every pixel (H x W float32)."""
         rgb, rgb_ref = validate_pair(rgb, rgb_ref)
@@ -253,10 +328,8 @@ class IndentationEstimator:
             self._ref_key = key
         hidden = (detect_markers_with_mask(rgb).mask > 0) | self._ref_markers
         du, dv = self.model.slopes(rgb, rgb_ref)
-        clear = (~hidden).astype(np.float32)
-        weight = np.maximum(cv2.GaussianBlur(clear, (0, 0), FILL_PX), np.float32(1e-3))
         for s in (du, dv):  # marker dots: the clear neighbours' mean slope
-            s[hidden] = (cv2.GaussianBlur(s * clear, (0, 0), FILL_PX) / weight)[hidden]
+            fill_hidden(s, hidden)
         # the gel is at rest on the border, unless the contact runs off the image
         boundary = "free" if touches_border(du, dv) else "zero"
         depth = integrate_slopes(du, dv, boundary) * mm

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 
 import cv2
@@ -66,3 +67,15 @@ def box_face_frame(press_m: float = 0.3e-3):
     model = GelSlimModel(gelslim3(), ImageOptions(), seed=0)
     x = pose(None, (0.0, 0.0, 0.005 - press_m))
     return model.render(shape, x, 0.5)
+
+
+def run_cli(argv: list[str], capsys) -> tuple[int, str]:
+    """Run a perception subcommand in-process: its exit code and what it printed."""
+    from tacdex.perception import cli
+
+    parser = argparse.ArgumentParser(prog="tacdex")
+    sub = parser.add_subparsers(dest="command")
+    cli.register(sub)
+    args = parser.parse_args(argv)
+    code = args.func(args)
+    return code, capsys.readouterr().out

@@ -2,32 +2,21 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import pytest
-from perc_helpers import box_edge_frame
+from perc_helpers import box_edge_frame, run_cli
 
 from tacdex.errors import TacdexError
-from tacdex.perception import cli
 from tacdex.perception.io import write_image
 from tacdex.sim import ImageOptions, ScriptedPress, gelslim3, render_scripted
-
-
-def _run(argv, capsys):
-    parser = argparse.ArgumentParser(prog="tacdex")
-    sub = parser.add_subparsers(dest="command")
-    cli.register(sub)
-    args = parser.parse_args(argv)
-    code = args.func(args)
-    return code, capsys.readouterr().out
 
 
 def test_estimate_image_json(tmp_path, capsys):
     f = box_edge_frame()
     write_image(tmp_path / "img.png", f.rgb)
     write_image(tmp_path / "ref.png", f.rgb_ref)
-    code, out = _run(
+    code, out = run_cli(
         [
             "estimate",
             str(tmp_path / "img.png"),
@@ -63,7 +52,7 @@ def test_estimate_sequence_and_calibration(tmp_path, capsys):
     for i, f in enumerate(frames):
         write_image(seq / f"{i:03d}.png", f.rgb)
     write_image(tmp_path / "ref.png", frames[0].rgb_ref)
-    code, out = _run(
+    code, out = run_cli(
         [
             "calibrate",
             str(tmp_path / "ref.png"),
@@ -78,7 +67,7 @@ def test_estimate_sequence_and_calibration(tmp_path, capsys):
     cal = json.loads(out)
     assert code == 0 and cal["markers"] > 500 and len(cal["grid"]) == 2
     assert abs(cal["mm_per_px"] - 0.106) < 0.001 and len(cal["homography"]) == 3
-    code, out = _run(
+    code, out = run_cli(
         [
             "estimate",
             "--sequence",
@@ -102,13 +91,14 @@ def test_estimate_sequence_and_calibration(tmp_path, capsys):
 def test_estimate_bad_input(tmp_path, capsys):
     (tmp_path / "x.png").write_bytes(b"garbage")
     with pytest.raises(TacdexError, match="cannot decode"):
-        _run(["estimate", str(tmp_path / "x.png"), "--reference", str(tmp_path / "x.png")], capsys)
+        bad = str(tmp_path / "x.png")
+        run_cli(["estimate", bad, "--reference", bad], capsys)
     with pytest.raises(TacdexError, match="exactly one"):
-        _run(["estimate", "--reference", str(tmp_path / "x.png")], capsys)
+        run_cli(["estimate", "--reference", str(tmp_path / "x.png")], capsys)
 
 
 def test_eval_json(capsys, tmp_path):
-    code, out = _run(
+    code, out = run_cli(
         [
             "eval",
             "--seed",
@@ -141,7 +131,7 @@ def test_eval_json(capsys, tmp_path):
     assert (tmp_path / "r.png").stat().st_size > 1000
     assert d["slip_network"] == "frame"
     # the same set with the slip network that reads the markers: same frames and lines
-    code, out = _run(
+    code, out = run_cli(
         ["eval", "--seed", "5", "--n", "2", "--frames", "8", "--json", "--slip-network", "markers"],
         capsys,
     )
@@ -149,4 +139,4 @@ def test_eval_json(capsys, tmp_path):
     assert code == 0 and m["slip_network"] == "markers" and m["frames"] == d["frames"]
     assert m["line_angle_err_deg"] == d["line_angle_err_deg"]
     with pytest.raises(TacdexError, match="slip-network"):
-        _run(["eval", "--estimator", "cnn", "--slip-network", "markers"], capsys)
+        run_cli(["eval", "--estimator", "cnn", "--slip-network", "markers"], capsys)
