@@ -111,8 +111,6 @@ def test_bad_presses_are_refused_with_the_reason(ball_frames, sensor):
         IndentationEstimator.from_ball_presses([], f.rgb_ref, f.mm_per_px, BALL_MM)
 
 
-
-
 def test_cli_calibrates_from_ball_images_and_estimates_the_indentation(
     tmp_path, capsys, ball_frames, cylinder
 ):
