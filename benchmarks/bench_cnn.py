@@ -32,8 +32,8 @@ import torch
 from tacdex.perception.cnn.augment import harden_frames
 from tacdex.perception.cnn.estimator import CNNEstimator
 from tacdex.perception.estimator import OpenCVEstimator
-from tacdex.perception.evaluation import line_errors, render_case
-from tacdex.perception.scenarios import sample_cases
+from tacdex.perception.evaluation import line_errors
+from tacdex.perception.scenarios import render_case, sample_cases
 from tacdex.perception.slip import SlipConfig
 from tacdex.sim.frame import SlipState, TactileFrame
 

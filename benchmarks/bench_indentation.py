@@ -25,6 +25,7 @@ import time
 import cv2
 import numpy as np
 
+from tacdex.perception.ball_press import calibrate_indentation
 from tacdex.perception.indentation import IndentationEstimator, ball_press_frames
 from tacdex.sim.config import ImageOptions, gelslim3
 from tacdex.sim.scripted import ScriptedPress
@@ -110,7 +111,7 @@ def main() -> None:
             ms.append((time.thread_time() - c0) * 1e3)
             scores["truth"].append(_scores(depth, f.depth_mm))
             balls = ball_press_frames(BALL_MM, seed=seed)  # the same sensor's session
-            ball_est, _ = IndentationEstimator.from_ball_presses(
+            ball_est, _ = calibrate_indentation(
                 [b.rgb for b in balls], balls[0].rgb_ref, f.mm_per_px, BALL_MM
             )
             scores["ball"].append(

@@ -25,8 +25,7 @@ import json
 import numpy as np
 
 from tacdex.perception.cnn import load_estimator
-from tacdex.perception.evaluation import render_case
-from tacdex.perception.scenarios import sample_cases
+from tacdex.perception.scenarios import render_case, sample_cases
 from tacdex.perception.slip_fit import parse_seeds
 from tacdex.perception.slip_sequence import decide
 

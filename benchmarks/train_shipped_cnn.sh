@@ -20,6 +20,6 @@ SLIP=$!
 wait $CONTACT
 wait $SLIP
 # the temporal slip head reads the new CNNs' outputs (about 5 min more)
-python -m tacdex.perception.cnn.slip_temporal --contact "$OUT/contact.pt" --slip "$OUT/slip.pt" \
+python -m tacdex.perception.cnn.slip_temporal_fit --contact "$OUT/contact.pt" --slip "$OUT/slip.pt" \
     --out "$OUT/slip_temporal.npz"
 ls -l "$OUT"

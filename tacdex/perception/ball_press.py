@@ -16,7 +16,8 @@ circle must be found, from the image and its no-contact reference:
 :func:`find_ball_press` returns a :class:`BallPress` with the slopes there and a ring of flat
 gel far outside (slope 0); :func:`tacdex.perception.indentation.fit_gradient_model` fits the
 colour-to-slope map to presses like these, as it does to simulated frames with a known
-depth. The rim between the two, where the skirt's slope is unknown, is left out.
+depth (:func:`calibrate_indentation` does both). The rim between the two, where the skirt's
+slope is unknown, is left out.
 
 Units: pixels (px) in the image, mm for the ball and the scale, slopes dimensionless.
 """
@@ -24,14 +25,16 @@ Units: pixels (px) in the image, mm for the ball and the scale, slopes dimension
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from tacdex.errors import ConfigError, InputError
-from tacdex.perception.indentation import fill_hidden, marker_pixels
+from tacdex.perception.indentation import IndentationEstimator, fit_gradient_model
 from tacdex.perception.io import validate_mm_per_px, validate_pair
+from tacdex.perception.markers import fill_hidden, marker_pixels
 
 #: smoothing (px) of the colour images before their difference: the sensor noise
 _BLUR_PX = 1.5
@@ -168,3 +171,15 @@ def find_ball_press(
         inside | flat,
         inside,
     )
+
+
+def calibrate_indentation(
+    images: Iterable[np.ndarray], rgb_ref: np.ndarray, mm_per_px: float, diameter_mm: float
+) -> tuple[IndentationEstimator, list[BallPress]]:
+    """An indentation estimator calibrated on a real sensor's images of a ball of
+    ``diameter_mm`` pressed into its gel (one press per image, clear of the border), against
+    the no-contact ``rgb_ref``; also returns the presses found."""
+    presses = [find_ball_press(im, rgb_ref, mm_per_px, diameter_mm) for im in images]
+    if not presses:
+        raise InputError("calibration needs at least one image of a ball press")
+    return IndentationEstimator(fit_gradient_model(presses)), presses

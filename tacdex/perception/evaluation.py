@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from tacdex.perception.estimator import Estimator, OpenCVEstimator
-from tacdex.perception.scenarios import EvalCase, sample_cases
+from tacdex.perception.scenarios import render_case, sample_cases
 from tacdex.sim.frame import SlipState, TactileFrame
 
 
@@ -105,13 +105,6 @@ def _f1(conf: np.ndarray, cls: int) -> float:
     fp = conf[:, cls].sum() - tp
     fn = conf[cls, :].sum() - tp
     return 0.0 if tp == 0 else float(2 * tp / (2 * tp + fp + fn))
-
-
-def render_case(case: EvalCase) -> list[TactileFrame]:
-    """Render one held-out episode with the simulator."""
-    from tacdex.sim.scripted import render_scripted
-
-    return render_scripted(case.scenario, case.sensor, case.options, seed=case.seed)
 
 
 def evaluate(

@@ -22,7 +22,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import cv2
 import numpy as np
@@ -30,11 +30,10 @@ from scipy.fft import dctn, dstn, idctn, idstn
 
 from tacdex.errors import ConfigError, InputError
 from tacdex.perception.io import reference_key, validate_mm_per_px, validate_pair
-from tacdex.perception.markers import detect_markers_with_mask
+from tacdex.perception.markers import detect_markers_with_mask, fill_hidden, marker_pixels
 from tacdex.sim.frame import TactileFrame
 
 if TYPE_CHECKING:
-    from tacdex.perception.ball_press import BallPress
     from tacdex.sim.config import ImageOptions, SensorConfig
 
 #: number of polynomial terms of the colour features (1, 3 linear, 6 quadratic)
@@ -63,20 +62,6 @@ def _terms(d: np.ndarray) -> np.ndarray:
     r, g, b = d[..., 0], d[..., 1], d[..., 2]
     one = np.ones_like(r)
     return np.stack([one, r, g, b, r * r, g * g, b * b, r * g, r * b, g * b], axis=-1)
-
-
-def marker_pixels(rgb: np.ndarray, rgb_ref: np.ndarray) -> np.ndarray:
-    """Pixels covered by a marker dot in the frame or in the reference (H x W bool)."""
-    return (detect_markers_with_mask(rgb).mask > 0) | (detect_markers_with_mask(rgb_ref).mask > 0)
-
-
-def fill_hidden(values: np.ndarray, hidden: np.ndarray, sigma_px: float = FILL_PX) -> np.ndarray:
-    """``values`` (H x W float32, in place) with the ``hidden`` pixels replaced by their
-    clear neighbours' mean (a normalised Gaussian convolution of width ``sigma_px``)."""
-    clear = (~hidden).astype(np.float32)
-    weight = np.maximum(cv2.GaussianBlur(clear, (0, 0), sigma_px), np.float32(1e-3))
-    values[hidden] = (cv2.GaussianBlur(values * clear, (0, 0), sigma_px) / weight)[hidden]
-    return values
 
 
 @dataclass(frozen=True)
@@ -122,16 +107,28 @@ class GradientModel:
             raise InputError(f"cannot read a gradient model from {path}: {exc}") from None
 
 
+class KnownSlopes(Protocol):
+    """A press whose surface slopes are known on some pixels, not its depth (e.g. a ball
+    found in a real image, :class:`tacdex.perception.ball_press.BallPress`)."""
+
+    rgb: np.ndarray  #: the image (H x W x 3 uint8)
+    rgb_ref: np.ndarray  #: its no-contact reference
+    du: np.ndarray  #: slopes along u and v (H x W, dimensionless) where ``known``
+    dv: np.ndarray
+    known: np.ndarray  #: H x W bool: pixels of known slope (``inside`` and flat gel)
+    inside: np.ndarray  #: H x W bool: the known pixels in the contact
+
+
 def fit_gradient_model(
-    frames: Iterable[TactileFrame | BallPress], rng: np.random.Generator | None = None
+    frames: Iterable[TactileFrame | KnownSlopes], rng: np.random.Generator | None = None
 ) -> GradientModel:
     """Fit the colour-to-slope map to presses with known slopes.
 
     Each item is either a simulated frame with its true indentation (``depth_mm``: every
-    indented pixel and its 4-pixel rim are used) or a ball press found in a real image
-    (:func:`tacdex.perception.ball_press.find_ball_press`: the pixels inside its contact
-    circle). Pixels covered by a marker are left out; a random 2 % of the flat gel (slope 0)
-    is added, drawn from ``rng`` (default: seed 0).
+    indented pixel and its 4-pixel rim are used) or a :class:`KnownSlopes` press (the pixels
+    ``inside`` its contact). Pixels covered by a marker are left out; a random 2 % of the
+    flat gel (slope 0; for a :class:`KnownSlopes` press, of its flat ``known`` pixels) is
+    added, drawn from ``rng`` (default: seed 0).
     """
     rng = rng if rng is not None else np.random.default_rng(0)
     xs, ys = [], []
@@ -299,25 +296,6 @@ class IndentationEstimator:
         """An estimator fitted on :func:`calibration_frames` of the simulated ``config``."""
         return cls(fit_gradient_model(calibration_frames(config, seed=seed)))
 
-    @classmethod
-    def from_ball_presses(
-        cls,
-        images: Iterable[np.ndarray],
-        rgb_ref: np.ndarray,
-        mm_per_px: float,
-        diameter_mm: float,
-    ) -> tuple[IndentationEstimator, list[BallPress]]:
-        """An estimator calibrated on a real sensor's images of a ball of ``diameter_mm``
-        pressed into its gel (one press per image, anywhere clear of the border), against
-        the no-contact ``rgb_ref``; also returns the presses found
-        (:func:`tacdex.perception.ball_press.find_ball_press`)."""
-        from tacdex.perception.ball_press import find_ball_press
-
-        presses = [find_ball_press(im, rgb_ref, mm_per_px, diameter_mm) for im in images]
-        if not presses:
-            raise InputError("calibration needs at least one image of a ball press")
-        return cls(fit_gradient_model(presses)), presses
-
     def estimate(self, rgb: np.ndarray, rgb_ref: np.ndarray, mm_per_px: float) -> np.ndarray:
         """Indentation (mm, >= 0) at every pixel (H x W float32)."""
         rgb, rgb_ref = validate_pair(rgb, rgb_ref)
@@ -329,7 +307,7 @@ class IndentationEstimator:
         hidden = (detect_markers_with_mask(rgb).mask > 0) | self._ref_markers
         du, dv = self.model.slopes(rgb, rgb_ref)
         for s in (du, dv):  # marker dots: the clear neighbours' mean slope
-            fill_hidden(s, hidden)
+            fill_hidden(s, hidden, FILL_PX)
         # the gel is at rest on the border, unless the contact runs off the image
         boundary = "free" if touches_border(du, dv) else "zero"
         depth = integrate_slopes(du, dv, boundary) * mm

@@ -163,6 +163,21 @@ def detect_markers_with_mask(
     return MarkerDetection(centres, mask, radius)
 
 
+def marker_pixels(rgb: np.ndarray, rgb_ref: np.ndarray) -> np.ndarray:
+    """Pixels covered by a marker dot in the frame ``rgb`` or in its reference (H x W bool):
+    where the gel's shading is hidden."""
+    return (detect_markers_with_mask(rgb).mask > 0) | (detect_markers_with_mask(rgb_ref).mask > 0)
+
+
+def fill_hidden(values: np.ndarray, hidden: np.ndarray, sigma_px: float) -> np.ndarray:
+    """``values`` (H x W float32, in place) with the ``hidden`` pixels replaced by their
+    clear neighbours' mean (a normalised Gaussian convolution of width ``sigma_px``)."""
+    clear = (~hidden).astype(np.float32)
+    weight = np.maximum(cv2.GaussianBlur(clear, (0, 0), sigma_px), np.float32(1e-3))
+    values[hidden] = (cv2.GaussianBlur(values * clear, (0, 0), sigma_px) / weight)[hidden]
+    return values
+
+
 def detect_markers(
     rgb_or_gray: np.ndarray, config: MarkerDetectorConfig | None = None
 ) -> np.ndarray:

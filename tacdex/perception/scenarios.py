@@ -14,7 +14,8 @@ import numpy as np
 
 from tacdex.errors import ConfigError
 from tacdex.sim.config import ImageOptions, SensorConfig, gelslim3
-from tacdex.sim.scripted import ScriptedPress
+from tacdex.sim.frame import TactileFrame
+from tacdex.sim.scripted import ScriptedPress, render_scripted
 
 
 @dataclass(frozen=True)
@@ -86,3 +87,8 @@ def sample_cases(seed: int, n: int, frames: int = 30, approach_frames: int = 6) 
         )
         out.append(EvalCase(sc, sensor, opts, int(rng.integers(0, 2**31 - 1))))
     return out
+
+
+def render_case(case: EvalCase) -> list[TactileFrame]:
+    """Render one held-out episode with the simulator."""
+    return render_scripted(case.scenario, case.sensor, case.options, seed=case.seed)

@@ -96,8 +96,7 @@ def _collect_seed(
     with ``markers`` also the true slipping shares, the frames' marker rows (joined) and
     their counts."""
     from tacdex.perception.estimator import OpenCVEstimator
-    from tacdex.perception.evaluation import render_case
-    from tacdex.perception.scenarios import sample_cases
+    from tacdex.perception.scenarios import render_case, sample_cases
     from tacdex.perception.slip import SlipConfig
 
     xs: list[np.ndarray] = []

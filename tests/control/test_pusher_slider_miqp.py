@@ -10,7 +10,8 @@ from osqp_helpers import solve_accurately
 
 from tacdex.control.pusher_slider.bnb import ModeBranchAndBound
 from tacdex.control.pusher_slider.fom import FOMController, osqp_settings
-from tacdex.control.pusher_slider.miqp import BNB_MODE_STEPS, MIQPController, build_miqp
+from tacdex.control.pusher_slider.miqp import BNB_MODE_STEPS, MIQPController
+from tacdex.control.pusher_slider.miqp_problem import build_miqp
 from tacdex.control.pusher_slider.model import PusherSliderModel
 from tacdex.control.pusher_slider.params import DOWN, STICK, UP, MPCConfig, PusherParams
 from tacdex.control.pusher_slider.trajectories import make_reference

@@ -11,7 +11,7 @@ import pytest
 from perc_helpers import run_cli
 
 from tacdex.errors import ConfigError, InputError, TacdexError
-from tacdex.perception.ball_press import find_ball_press
+from tacdex.perception.ball_press import calibrate_indentation, find_ball_press
 from tacdex.perception.indentation import (
     BALL_SPOTS,
     FLAT_SLOPE,
@@ -80,7 +80,7 @@ def test_the_press_is_found_where_the_simulator_put_it(ball_frames):
 
 def test_a_model_fitted_on_ball_images_alone_reconstructs_a_cylinder(ball_frames, cylinder):
     f0 = ball_frames[0]
-    est, presses = IndentationEstimator.from_ball_presses(
+    est, presses = calibrate_indentation(
         [f.rgb for f in ball_frames], f0.rgb_ref, f0.mm_per_px, BALL_MM
     )
     assert len(presses) == len(ball_frames)
@@ -108,7 +108,7 @@ def test_bad_presses_are_refused_with_the_reason(ball_frames, sensor):
     with pytest.raises(InputError, match="border"):
         find_ball_press(edge.rgb, edge.rgb_ref, edge.mm_per_px, BALL_MM)
     with pytest.raises(InputError, match="at least one"):
-        IndentationEstimator.from_ball_presses([], f.rgb_ref, f.mm_per_px, BALL_MM)
+        calibrate_indentation([], f.rgb_ref, f.mm_per_px, BALL_MM)
 
 
 def test_cli_calibrates_from_ball_images_and_estimates_the_indentation(

@@ -138,8 +138,8 @@ def test_bad_input_to_the_estimator(cnn, box_edge_slide):
 @pytest.mark.slow
 def test_shipped_weights_meet_the_goals_on_fresh_held_out_episodes(cnn):
     """The issue's goals on held-out seeds (the eval scenarios), default resolution."""
-    from tacdex.perception.evaluation import line_errors, render_case
-    from tacdex.perception.scenarios import sample_cases
+    from tacdex.perception.evaluation import line_errors
+    from tacdex.perception.scenarios import render_case, sample_cases
 
     ang, off, correct, total, events, early = [], [], 0, 0, 0, 0
     for case in sample_cases(seed=90210, n=12):

@@ -21,7 +21,7 @@ from tacdex.control.pusher_slider.qp import INF
 from tacdex.errors import SolverError
 
 if TYPE_CHECKING:
-    from tacdex.control.pusher_slider.miqp import MIQPProblem
+    from tacdex.control.pusher_slider.miqp_problem import MIQPProblem
 
 
 def gurobi_available() -> bool:

@@ -60,7 +60,7 @@ from tacdex.sim.frame import SlipState
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 #: the shipped checkpoints (``benchmarks/train_shipped_cnn.sh`` produces them)
 SHIPPED = {"contact": WEIGHTS_DIR / "contact.pt", "slip": WEIGHTS_DIR / "slip.pt"}
-#: the shipped temporal slip head (``python -m tacdex.perception.cnn.slip_temporal``)
+#: the shipped temporal slip head (``python -m tacdex.perception.cnn.slip_temporal_fit``)
 TEMPORAL_PATH = WEIGHTS_DIR / "slip_temporal.npz"
 ESTIMATOR_NAMES: tuple[str, ...] = ("opencv", "cnn")
 _MASK_SCALE = 2
