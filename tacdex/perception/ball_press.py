@@ -7,8 +7,8 @@ ball's shape, so the slope at distance rho from the circle's centre is
 ``rho / sqrt(R^2 - rho^2)`` (R the ball radius), whatever the press depth. So only the
 circle must be found, from the image and its no-contact reference:
 
-- the colour change (markers filled from their neighbours) above the image noise gives the
-  imprint, whose filled outline's centroid is the circle's centre (a ring is symmetric);
+- the colour change (markers filled from their neighbours), smoothed, above the image noise
+  gives the imprint, whose filled outline's centroid is the circle's centre (a ring is symmetric);
 - the radial profile of the change about that centre peaks at the steepest slope, at the
   contact's edge or just inside it (the gel's skirt beyond it slopes less), so that radius
   bounds the pixels with a known slope from inside.
@@ -44,6 +44,8 @@ _FILL_PX = 2.0
 #: least this fraction of the change's 99.9th percentile
 _NOISE_SIGMAS = 8.0
 _PEAK_SHARE = 0.25
+#: smoothing (px) of the change before the imprint's threshold
+_IMPRINT_SMOOTH_PX = 2.5
 #: pixels within this many px inside the steepest-change radius have a known slope
 _EDGE_MARGIN_PX = 1.0
 #: gel beyond this multiple of the imprint's equivalent radius is taken as flat
@@ -119,13 +121,17 @@ def find_ball_press(
     if diameter_mm <= 0:
         raise ConfigError("diameter_mm", diameter_mm, "a finite ball diameter > 0 (mm)")
     mag, clear = _change_magnitude(rgb, rgb_ref)
-    v = mag[clear]
+    # the imprint is found on a smoother copy: the change is smooth at the ring's scale, the
+    # sensor noise is not
+    smooth = cv2.GaussianBlur(mag, (0, 0), _IMPRINT_SMOOTH_PX)
+    v = smooth[clear]
     med = float(np.median(v))
     noise = 1.4826 * float(np.median(np.abs(v - med)))
-    thresh = max(med + _NOISE_SIGMAS * noise, _PEAK_SHARE * float(np.percentile(mag, 99.9)))
-    binary = (mag > thresh).astype(np.uint8)
+    peak = float(np.percentile(smooth, 99.9))
+    thresh = max(med + _NOISE_SIGMAS * noise, _PEAK_SHARE * peak)
+    binary = (smooth > thresh).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
-    if n <= 1 or float(np.percentile(mag, 99.9)) <= med + _NOISE_SIGMAS * noise:
+    if n <= 1 or peak <= med + _NOISE_SIGMAS * noise:
         raise InputError("no ball press found: the image does not differ from the reference")
     k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     x0, y0, w, h = (int(stats[k, i]) for i in range(4))

@@ -78,6 +78,20 @@ def test_the_press_is_found_where_the_simulator_put_it(ball_frames):
         assert np.hypot(du, dv)[flat].max() < FLAT_SLOPE
 
 
+def test_the_press_is_found_on_hard_images(ball_frames):
+    # the eval's hardest corruption: strong noise, uneven light, blur, JPEG, hidden markers
+    from tacdex.perception.cnn.augment import harden_frames
+
+    radius_px = 0.3 / ball_frames[0].mm_per_px
+    hard = harden_frames(ball_frames, radius_px, np.random.default_rng(SEED))
+    for f, h in zip(ball_frames, hard, strict=True):
+        p = find_ball_press(h.rgb, h.rgb_ref, h.mm_per_px, BALL_MM)
+        rows, cols = np.nonzero(f.contact_mask)
+        assert math.hypot(p.centre_px[0] - cols.mean(), p.centre_px[1] - rows.mean()) < 2.0
+        assert 0.6 * math.sqrt(len(rows) / math.pi) <= p.radius_px
+        assert f.contact_mask[p.inside].mean() > 0.99
+
+
 def test_a_model_fitted_on_ball_images_alone_reconstructs_a_cylinder(ball_frames, cylinder):
     f0 = ball_frames[0]
     est, presses = calibrate_indentation(
