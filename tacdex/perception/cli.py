@@ -15,18 +15,36 @@ from tacdex.errors import ConfigError, InputError
 if TYPE_CHECKING:
     import numpy as np
 
+    from tacdex.perception.estimator import Estimate, Estimator
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the perception subcommands to the ``tacdex`` parser."""
     p = sub.add_parser(
         "estimate",
         help="contact geometry (and slip over a sequence) from tactile images",
-        description="Estimate the contact in IMAGE (or every frame of --sequence) against "
-        "the no-contact --reference image.",
+        description="Estimate the contact in IMAGE (or every frame of --sequence, or of a "
+        "live --camera) against the no-contact --reference image.",
     )
     p.add_argument("image", nargs="?", help="PNG/JPEG tactile image")
-    p.add_argument("--reference", required=True, help="no-contact reference image (PNG/JPEG)")
+    p.add_argument(
+        "--reference",
+        help="no-contact reference image (PNG/JPEG); with --camera it may be left out: the "
+        "median of the first --reference-frames frames (gel untouched) is used",
+    )
     p.add_argument("--sequence", help="folder of images (sorted by name) or a video file")
+    p.add_argument(
+        "--camera", type=int, metavar="INDEX", help="live sensor camera (OpenCV device index)"
+    )
+    p.add_argument(
+        "--reference-frames",
+        type=int,
+        default=10,
+        help="--camera without --reference: frames averaged into the reference (default 10)",
+    )
+    p.add_argument(
+        "--max-frames", type=int, default=None, help="stop after this many frames (stream)"
+    )
     _add_scale_arguments(p)
     p.add_argument("--fps", type=float, default=90.0, help="frame rate of --sequence (Hz)")
     p.add_argument("--json", action="store_true", help="print JSON (one line per frame)")
@@ -161,62 +179,95 @@ def _indentation_json(
 def cmd_estimate(args: argparse.Namespace) -> int:
     """Run ``tacdex estimate``."""
     from tacdex.perception.cnn import load_estimator
-    from tacdex.perception.io import iter_sequence, read_image
+    from tacdex.perception.io import read_image
 
-    if (args.image is None) == (args.sequence is None):
-        raise InputError("give either IMAGE or --sequence DIR_OR_VIDEO (exactly one)")
+    sources = [args.image is not None, args.sequence is not None, args.camera is not None]
+    if sum(sources) != 1:
+        raise InputError(
+            "give either IMAGE, --sequence DIR_OR_VIDEO or --camera INDEX (exactly one)"
+        )
+    if args.reference is None and args.camera is None:
+        raise InputError("--reference REF_IMAGE is required (with --camera it may be left out)")
     if not args.fps > 0:
         raise ConfigError("--fps", args.fps, "a frame rate > 0 (Hz)")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise ConfigError("--max-frames", args.max_frames, "an integer >= 1")
     if args.indentation and args.image is None:
         raise InputError("--indentation reconstructs one IMAGE, not a --sequence")
     if args.depth_out and not args.indentation:
         raise InputError("--depth-out needs --indentation MODEL.npz")
     if args.depth_out and not args.depth_out.endswith(".npy"):
         raise ConfigError("--depth-out", args.depth_out, "a .npy file name")
-    cal, ref, scale = _reference_and_scale(args)
     est = load_estimator(args.estimator)
-    if args.image is not None:
-        img = read_image(args.image)
-        if cal is not None:
-            img = cal.rectify(img)
-        e = est.estimate_images(img, ref, scale)
-        out = e.contact.to_json()
-        out["markers"] = None if e.markers is None else int(e.markers.found.sum())
-        out["mm_per_px"] = scale
-        if args.indentation:
-            out["indentation"] = _indentation_json(args, img, ref, scale)
-        if args.json:
-            print(json.dumps(out))
-        else:
-            _print_human(out)
-        return 0
-    for i, img in enumerate(iter_sequence(args.sequence)):
-        if cal is not None:
-            img = cal.rectify(img)
-        e = est.estimate_images(img, ref, scale, t_s=i / args.fps)
-        s = e.slip
-        row = {
-            "frame": i,
-            "t_s": i / args.fps,
-            "contact": e.contact.contact,
-            "type": e.contact.type,
-            "slip": s.state.name.lower(),
-            "slip_confidence": s.confidence,
-            "slip_fraction": s.slip_fraction if math.isfinite(s.slip_fraction) else None,
-            "flow": {
-                "markers": None if e.markers is None else len(e.markers.ref_px),
-                "found": None if e.markers is None else int(e.markers.found.sum()),
-                "inferred": None if e.markers is None else int(e.markers.inferred.sum()),
-                "contact_markers": s.n_contact_markers,
-                "mean_px": s.flow_mean_px,
-                "max_px": s.flow_max_px,
-            },
-        }
-        if args.json:
-            print(json.dumps(row), flush=True)
-        else:
-            print(f"{i:5d} {row['type']:6s} slip={row['slip']:8s} flow max {s.flow_max_px:6.2f} px")
+    if args.image is None:
+        return _estimate_stream(args, est)
+    cal, ref, scale = _reference_and_scale(args)
+    img = read_image(args.image)
+    if cal is not None:
+        img = cal.rectify(img)
+    e = est.estimate_images(img, ref, scale)
+    out = e.contact.to_json()
+    out["markers"] = None if e.markers is None else int(e.markers.found.sum())
+    out["mm_per_px"] = scale
+    if args.indentation:
+        out["indentation"] = _indentation_json(args, img, ref, scale)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        _print_human(out)
     return 0
+
+
+def _estimate_stream(args: argparse.Namespace, est: Estimator) -> int:
+    """``tacdex estimate --sequence`` / ``--camera``: one line per frame, read through the
+    real-sensor interface (:class:`tacdex.sensor.CameraGelSlim`)."""
+    from tacdex.sensor import CameraConfig, CameraGelSlim
+
+    if args.mm_per_px is not None and not args.mm_per_px > 0:
+        raise ConfigError("--mm-per-px", args.mm_per_px, "a scale > 0 (mm per pixel)")
+    config = CameraConfig(
+        args.sequence if args.camera is None else args.camera,
+        reference=args.reference,
+        reference_frames=args.reference_frames,
+        calibration=args.calibration,
+        mm_per_px=args.mm_per_px,
+        fps=args.fps,
+    )
+    with CameraGelSlim(config) as sensor:
+        try:
+            for i, frame in enumerate(sensor):
+                _print_frame(args, i, frame.t_s, est.estimate(frame))
+                if args.max_frames is not None and i + 1 >= args.max_frames:
+                    break  # without reading (waiting for) one more frame
+        except KeyboardInterrupt:  # a live camera runs until stopped
+            pass
+    return 0
+
+
+def _print_frame(args: argparse.Namespace, i: int, t_s: float, e: Estimate) -> None:
+    """One ``--sequence`` JSON line (or a human one) of frame ``i``'s estimate."""
+    s = e.slip
+    row = {
+        "frame": i,
+        "t_s": t_s,
+        "contact": e.contact.contact,
+        "type": e.contact.type,
+        "slip": s.state.name.lower(),
+        "slip_confidence": s.confidence,
+        "slip_fraction": s.slip_fraction if math.isfinite(s.slip_fraction) else None,
+        "flow": {
+            "markers": None if e.markers is None else len(e.markers.ref_px),
+            "found": None if e.markers is None else int(e.markers.found.sum()),
+            "inferred": None if e.markers is None else int(e.markers.inferred.sum()),
+            "contact_markers": s.n_contact_markers,
+            "mean_px": s.flow_mean_px,
+            "max_px": s.flow_max_px,
+        },
+    }
+    if args.json:
+        print(json.dumps(row), flush=True)
+    else:
+        print(f"{i:5d} {row['type']:6s} slip={row['slip']:8s} flow max {s.flow_max_px:6.2f} px")
 
 
 def _print_human(out: dict[str, object]) -> None:

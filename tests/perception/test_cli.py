@@ -88,6 +88,45 @@ def test_estimate_sequence_and_calibration(tmp_path, capsys):
     assert all(r["slip_fraction"] is None for r in rows)
 
 
+def test_estimate_from_a_live_camera(monkeypatch, capsys):
+    # a stand-in for the sensor's camera: three untouched frames, then a press (BGR, as
+    # OpenCV delivers), then it stops
+    import cv2
+    import numpy as np
+
+    f = box_edge_frame()
+    images = [f.rgb_ref] * 3 + [f.rgb] * 4
+
+    class Camera:
+        def __init__(self, index):
+            assert index == 2
+
+        def isOpened(self):
+            return True
+
+        def read(self):
+            if not images:
+                return False, None
+            return True, np.ascontiguousarray(images.pop(0)[:, :, ::-1])
+
+        def get(self, prop):
+            return 0.0
+
+        def release(self):
+            pass
+
+    monkeypatch.setattr(cv2, "VideoCapture", Camera)
+    argv = ["estimate", "--camera", "2", "--reference-frames", "3", "--max-frames", "3"]
+    code, out = run_cli([*argv, "--json"], capsys)
+    rows = [json.loads(line) for line in out.splitlines()]
+    assert code == 0 and [r["frame"] for r in rows] == [0, 1, 2]
+    assert all(r["contact"] for r in rows) and len(images) == 1  # stopped after three
+    with pytest.raises(TacdexError, match="exactly one"):
+        run_cli(["estimate", "--camera", "0", "--sequence", "x"], capsys)
+    with pytest.raises(TacdexError, match="--reference REF_IMAGE is required"):
+        run_cli(["estimate", "--sequence", "x"], capsys)
+
+
 def test_estimate_bad_input(tmp_path, capsys):
     (tmp_path / "x.png").write_bytes(b"garbage")
     with pytest.raises(TacdexError, match="cannot decode"):
