@@ -24,6 +24,7 @@ import threading
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from tacdex.errors import ConfigError
 from tacdex.sim.transforms import mean_rotation
@@ -137,28 +138,17 @@ def ransac_lines(
     corners); a fixed ``seed`` keeps the result deterministic.
     """
     rng = _seeded(seed)
-    pts = np.asarray(points_m, float)
+    pts = np.ascontiguousarray(points_m, dtype=float)
     found: list[np.ndarray] = []
     for _ in range(n_lines):
         if len(pts) < min_points:
             break
-        i = rng.integers(0, len(pts), (iters, 2))
-        a, b = pts[i[:, 0]], pts[i[:, 1]]
-        d = b - a
-        norm = np.linalg.norm(d, axis=1)
-        ok = norm > 4 * tol_m
-        if not ok.any():
-            break
-        a, d = a[ok], d[ok] / norm[ok, None]
+        pairs = rng.integers(0, len(pts), (iters, 2))
         # hypotheses are scored on an evenly strided subset of at most ``score_points``
-        # points (distance of each from each line, (I, K), as two outer products); the
-        # winner's inliers are then taken from all points
-        nx, ny = -d[:, 1], d[:, 0]
-        off = a[:, 0] * nx + a[:, 1] * ny
-        sub = pts[:: max(1, -(-len(pts) // score_points))]
-        dist = np.abs(nx[:, None] * sub[:, 0] + ny[:, None] * sub[:, 1] - off[:, None])
-        best = int(np.argmax(np.count_nonzero(dist < tol_m, axis=1)))
-        inl = np.abs(pts[:, 0] * nx[best] + pts[:, 1] * ny[best] - off[best]) < tol_m
+        # points; the winner's inliers are then taken from all points
+        inl = _best_line_inliers(pts, pairs, tol_m, max(1, -(-len(pts) // score_points)))
+        if inl is None:
+            break
         if np.count_nonzero(inl) < min_points:
             break
         found.append(pts[inl])
@@ -176,6 +166,47 @@ def ransac_lines(
         c, d = _pca(q)
         out.append((c, d, len(q)))
     return out
+
+
+def _best_line_inliers(
+    pts: np.ndarray, pairs: np.ndarray, tol_m: float, stride: int
+) -> np.ndarray | None:
+    """Inlier mask (K bool) of the best line through the point pairs ``pairs`` (I x 2
+    indices into the K x 2 ``pts``), scored by its inliers among every ``stride``-th point;
+    None when no pair is farther apart than ``4 tol_m``."""
+    ok, inl = _score_lines(pts, pairs, tol_m, stride)
+    return inl if ok else None
+
+
+@njit("Tuple((b1, b1[::1]))(f8[:, :], i8[:, :], f8, i8)", cache=True, nogil=True)
+def _score_lines(pts, pairs, tol, stride):
+    """:func:`_best_line_inliers` as loops, in numpy's float64 order: for each pair (a, b)
+    with ``|b - a| > 4 tol``, the normal ``n = (-d_y, d_x)`` of ``d = (b - a) / |b - a|``
+    and ``off = a . n``; a point's distance is ``|n_x p_x + n_y p_y - off|``; the first
+    pair with the most subset points within ``tol`` wins."""
+    best_count = -1
+    bnx = bny = boff = 0.0
+    k = pts.shape[0]
+    for h in range(pairs.shape[0]):
+        a0, a1 = pts[pairs[h, 0], 0], pts[pairs[h, 0], 1]
+        d0 = pts[pairs[h, 1], 0] - a0
+        d1 = pts[pairs[h, 1], 1] - a1
+        norm = np.sqrt(d0 * d0 + d1 * d1)
+        if not norm > 4 * tol:
+            continue
+        nx = -(d1 / norm)
+        ny = d0 / norm
+        off = a0 * nx + a1 * ny
+        count = 0
+        for j in range(0, k, stride):
+            if abs(nx * pts[j, 0] + ny * pts[j, 1] - off) < tol:
+                count += 1
+        if count > best_count:
+            best_count, bnx, bny, boff = count, nx, ny, off
+    inl = np.empty(k, np.bool_)
+    for j in range(k):
+        inl[j] = abs(pts[j, 0] * bnx + pts[j, 1] * bny - boff) < tol
+    return best_count >= 0, inl
 
 
 def _pca(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

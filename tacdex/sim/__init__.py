@@ -21,12 +21,17 @@ from tacdex.sim.frame import (
     TactileSensor,
     stack_frames,
 )
-from tacdex.sim.sensor_model import GelSlimModel
-from tacdex.sim.shapes import Box, Cylinder, Shape, Sphere, make_shape
 
-# Names that need pybullet load it only when first used, so the pure sensor model (and the
-# estimators that import the frame contract) start without it.
+# The renderer (with its compiled inner loops) and the names that need pybullet load when
+# first used, so the frame contract (which the estimators import) and the command line's
+# help start without them.
 _LAZY = {
+    "GelSlimModel": "tacdex.sim.sensor_model",
+    "Box": "tacdex.sim.shapes",
+    "Cylinder": "tacdex.sim.shapes",
+    "Shape": "tacdex.sim.shapes",
+    "Sphere": "tacdex.sim.shapes",
+    "make_shape": "tacdex.sim.shapes",
     "PybulletGelSlim": "tacdex.sim.pybullet_sensor",
     "create_object": "tacdex.sim.pybullet_sensor",
     "create_palm": "tacdex.sim.pybullet_sensor",

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from numba import njit
 
 Box = tuple[int, int, int, int]
 
@@ -203,13 +204,9 @@ def spread_points(
         buf, o_r, o_c = np.zeros((r1 - r0, c1 - c0, 3), np.float32), -r0, -c0
     else:
         buf, o_r, o_c = scratch
-    at = ((rows + o_r) * buf.shape[1] + (cols + o_c)) * 3
-    at1, at2 = at + 1, at + 2
-    u0, u1 = np.ascontiguousarray(u[:, 0]), np.ascontiguousarray(u[:, 1])  # scatter faster
-    flat = buf.reshape(-1)
-    flat[at] = u0
-    flat[at1] = u1
-    flat[at2] = 1.0
+    u = np.ascontiguousarray(u, dtype=np.float32)
+    rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+    _put_points(buf, rows, cols, o_r, o_c, u)
     try:
         part = buf[o_r + r0 : o_r + r1, o_c + c0 : o_c + c1]
         if window is not None:
@@ -223,17 +220,34 @@ def spread_points(
                 coarse = cv2.GaussianBlur(part, (k, k), sigma_px, borderType=cv2.BORDER_REPLICATE)
     finally:
         if scratch is not None:
-            flat[at] = 0.0
-            flat[at1] = 0.0
-            flat[at2] = 0.0
+            _clear_points(buf, rows, cols, o_r, o_c)
     inv = 1.0 / np.maximum(coarse[..., 2], np.float32(floor))
     field = np.empty((*coarse.shape[:2], 2), np.float32)
     np.multiply(coarse[..., 0], inv, out=field[..., 0])
     np.multiply(coarse[..., 1], inv, out=field[..., 1])
     if field.shape[:2] != (h, w):
         field = _pyramid_up(field, (h, w))
-    flat = field.reshape(-1)
-    at = (rows * w + cols) * 2
-    flat[at] = u0
-    flat[at + 1] = u1
+    _put_points(field, rows, cols, 0, 0, u)
     return field
+
+
+@njit("void(f4[:, :, :], i8[:], i8[:], i8, i8, f4[:, :])", cache=True, nogil=True)
+def _put_points(buf, rows, cols, row0, col0, u):
+    """``buf[rows + row0, cols + col0, :2] = u`` and, for a 3-channel ``buf``, the third
+    channel 1 (the mask)."""
+    ones = buf.shape[2] == 3
+    for i in range(len(rows)):
+        r, c = rows[i] + row0, cols[i] + col0
+        buf[r, c, 0] = u[i, 0]
+        buf[r, c, 1] = u[i, 1]
+        if ones:
+            buf[r, c, 2] = 1.0
+
+
+@njit("void(f4[:, :, :], i8[:], i8[:], i8, i8)", cache=True, nogil=True)
+def _clear_points(buf, rows, cols, row0, col0):
+    """``buf[rows + row0, cols + col0, :] = 0``: the scratch buffer is left zero."""
+    for i in range(len(rows)):
+        r, c = rows[i] + row0, cols[i] + col0
+        for k in range(buf.shape[2]):
+            buf[r, c, k] = 0.0

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+from numba import njit
 
 from tacdex.errors import ConfigError
 
@@ -136,27 +137,23 @@ class Box:
         """
         R = X_SO[:3, :3]
         c = X_SO[:3, 3]
-        x = np.asarray(x, dtype=np.float64)
-        y = np.asarray(y, dtype=np.float64)
-        lo = hi = inside = None
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        y = np.ascontiguousarray(y, dtype=np.float64)
+        # per axis i: (-a/d, -b/d, -(k + sign(d) half)/d, 2 half/|d|) of a slab the ray
+        # crosses, or (a, b, k, half) of one it runs parallel to (inside everywhere or nowhere)
+        coef = np.empty((3, 4))
+        parallel = np.zeros(3, np.bool_)
         for i in range(3):
             a, b, d = float(R[0, i]), float(R[1, i]), float(R[2, i])
             half = self._half[i]
             # Ray origin (x, y, 0) along axis i of the box: a x + b y + k.
             k = -(a * float(c[0]) + b * float(c[1]) + d * float(c[2]))
             if abs(d) < _EPS:
-                # A ray parallel to the slab: inside it everywhere or nowhere.
-                ok = np.abs(a * x + b * y + k) <= half
-                inside = ok if inside is None else inside & ok
-                continue
-            enter = (-a / d) * x + (-b / d) * y + (-(k + math.copysign(half, d)) / d)
-            leave = enter + 2.0 * half / abs(d)
-            lo = enter if lo is None else np.maximum(lo, enter)
-            hi = leave if hi is None else np.minimum(hi, leave)
-        hit = lo <= hi
-        if inside is not None:
-            hit &= inside
-        return np.where(hit, lo, np.inf).astype(np.float32)
+                parallel[i] = True
+                coef[i] = (a, b, k, half)
+            else:
+                coef[i] = (-a / d, -b / d, -(k + math.copysign(half, d)) / d, 2.0 * half / abs(d))
+        return _box_lowest_z(x, y, coef, parallel)
 
     def footprint_below(self, X_SO: np.ndarray, z_max: float) -> np.ndarray | None:
         """Points (N x 2, m) whose convex hull in the x-y plane holds the part below z_max.
@@ -285,3 +282,33 @@ def make_shape(kind: str, size_mm: tuple[float, ...]) -> Shape:
     if kind == "cylinder":
         return Cylinder(radius_m=m[0] / 2, length_m=m[1])
     return Sphere(radius_m=m[0] / 2)
+
+
+@njit("f4[::1](f8[:], f8[:], f8[:, :], b1[:])", cache=True, nogil=True)
+def _box_lowest_z(x, y, coef, parallel):
+    """:meth:`Box.lowest_surface_z` per point: the last slab entry ``max_i(enter_i)`` where
+    it comes before the first exit ``min_i(enter_i + thickness_i)`` (and the point lies
+    inside every slab parallel to the ray), else +inf; float64 arithmetic in numpy's order,
+    the result rounded to float32."""
+    n = len(x)
+    out = np.empty(n, np.float32)
+    for j in range(n):
+        lo = -np.inf
+        hi = np.inf
+        first = True
+        hit = True
+        for i in range(3):
+            a, b, k, w = coef[i, 0], coef[i, 1], coef[i, 2], coef[i, 3]
+            if parallel[i]:
+                if not abs(a * x[j] + b * y[j] + k) <= w:
+                    hit = False
+                continue
+            enter = a * x[j] + b * y[j] + k
+            leave = enter + w
+            if first:
+                lo, hi, first = enter, leave, False
+            else:
+                lo = max(lo, enter)
+                hi = min(hi, leave)
+        out[j] = np.float32(lo) if (hit and lo <= hi) else np.float32(np.inf)
+    return out

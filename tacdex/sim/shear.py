@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass
@@ -122,55 +123,32 @@ class ShearMemory:
         touching = len(self._idx) > 0  # the last update had a contact
         if rows_cols is None:
             rows_cols = np.divmod(idx, self.width)
-        x = self._xc[rows_cols[1]]
-        y = self._yr[rows_cols[0]]
-        if touching:
-            at = self._pos[idx]
-            was = at >= 0
-            ux = self._ux[at]
-            uy = self._uy[at]
-        else:
-            was = np.zeros(len(idx), bool)
-            ux = np.zeros(len(idx), np.float32)
-            uy = np.zeros(len(idx), np.float32)
-        new = ~was
-        any_new = bool(new.any())
-        if any_new:  # newly touching pixels stick where the elastic field carried them
+        # where each pixel sat in the last contact list: -1 for a newly touching pixel,
+        # which sticks where the gel's elastic field carried it
+        at = self._pos[idx]
+        new = at < 0
+        carried = np.zeros((0, 2), np.float32)
+        if new.any():
             carried = carried_m(new) if callable(carried_m) else np.asarray(carried_m)[new]
-            carried = np.asarray(carried, dtype=np.float32)
-            ux[new] = carried[:, 0]
-            uy[new] = carried[:, 1]
+            carried = np.ascontiguousarray(carried, dtype=np.float32)
         R = delta_SO[:2, :2].astype(np.float32)
         t = delta_SO[:2, 3].astype(np.float32)
-        px = x + ux
-        py = y + uy
-        # Sticking points follow the object's motion: n = R (x + u) + t - x.
-        nx = R[0, 0] * px
-        nx += R[0, 1] * py
-        nx += t[0]
-        nx -= x
-        ny = R[1, 0] * px
-        ny += R[1, 1] * py
-        ny += t[1]
-        ny -= y
-        if any_new:
-            nx[new] = ux[new]
-            ny[new] = uy[new]
-        norm = nx * nx
-        norm += ny * ny
-        np.sqrt(norm, out=norm)
-        u_max = np.float32(friction / self.k_t) * np.asarray(pressure_pa, dtype=np.float32)
-        slip = norm > u_max
-        if slip.any():
-            scale = np.where(slip, u_max / np.maximum(norm, np.float32(1e-12)), np.float32(1.0))
-            nx *= scale
-            ny *= scale
-        out = np.empty((len(idx), 2), np.float32)
-        out[:, 0] = nx
-        out[:, 1] = ny
+        x, y, nx, ny, out, slip = _brush_step(
+            np.asarray(rows_cols[0], np.int64),
+            np.asarray(rows_cols[1], np.int64),
+            self._xc,
+            self._yr,
+            at,
+            self._ux,
+            self._uy,
+            carried,
+            R,
+            t,
+            np.float32(friction / self.k_t),
+            np.ascontiguousarray(pressure_pa, dtype=np.float32),
+        )
         # Pixels that left the contact relax; the current ones keep their new anchors.
-        self._pos[self._idx] = -1
-        self._pos[idx] = np.arange(len(idx), dtype=np.int32)
+        _move_anchors(self._pos, self._idx, idx)
         self._idx, self._ux, self._uy = idx, nx, ny
         k = self.k_t * self.pixel_area
         load = k * np.array(
@@ -204,3 +182,69 @@ class ShearMemory:
         if sq <= n * MIN_MOTION_M**2:
             return float("nan")
         return float(d_load[0] * tx + d_load[1] * ty + d_load[2] * theta) / (k * sq)
+
+
+@njit(
+    "Tuple((f4[::1], f4[::1], f4[::1], f4[::1], f4[:, ::1], b1[::1]))(i8[:], i8[:], f4[::1], "
+    "f4[::1], i4[:], f4[:], f4[:], f4[:, :], f4[:, :], f4[:], f4, f4[:])",
+    cache=True,
+    nogil=True,
+)
+def _brush_step(rows, cols, xc, yr, at, ux_prev, uy_prev, carried, R, t, u_per_pa, pressure):
+    """The brush model's update at each contact pixel, in float32 as the numpy expressions
+    ``n = R (x + u) + t - x`` (a sticking point follows the object), ``n = carried`` for a
+    newly touching one (``at < 0``), then ``n *= u_max / |n|`` where ``|n| > u_max = mu p /
+    k_t`` (the point slips back onto the friction limit); the same operations in the same
+    order, so the result is the numpy one bit for bit (``tests/sim/test_shear.py``).
+
+    Returns the pixels' sensor-frame x, y (m), the new displacements n_x, n_y (m) and as
+    N x 2, and the slip flags.
+    """
+    n = len(rows)
+    x = np.empty(n, np.float32)
+    y = np.empty(n, np.float32)
+    nx = np.empty(n, np.float32)
+    ny = np.empty(n, np.float32)
+    out = np.empty((n, 2), np.float32)
+    slip = np.empty(n, np.bool_)
+    r00, r01, r10, r11 = R[0, 0], R[0, 1], R[1, 0], R[1, 1]
+    t0, t1 = t[0], t[1]
+    tiny = np.float32(1e-12)
+    j = 0
+    for i in range(n):
+        xi = xc[cols[i]]
+        yi = yr[rows[i]]
+        a = at[i]
+        if a >= 0:
+            px = xi + ux_prev[a]
+            py = yi + uy_prev[a]
+            vx = r00 * px + r01 * py + t0 - xi
+            vy = r10 * px + r11 * py + t1 - yi
+        else:
+            vx = carried[j, 0]
+            vy = carried[j, 1]
+            j += 1
+        norm = np.sqrt(vx * vx + vy * vy)
+        u_max = u_per_pa * pressure[i]
+        s = norm > u_max
+        if s:
+            scale = u_max / max(norm, tiny)
+            vx = vx * scale
+            vy = vy * scale
+        x[i] = xi
+        y[i] = yi
+        nx[i] = vx
+        ny[i] = vy
+        out[i, 0] = vx
+        out[i, 1] = vy
+        slip[i] = s
+    return x, y, nx, ny, out, slip
+
+
+@njit("void(i4[::1], i8[:], i8[:])", cache=True, nogil=True)
+def _move_anchors(pos, old_idx, new_idx):
+    """``pos[old_idx] = -1`` then ``pos[new_idx] = arange(len(new_idx))``."""
+    for i in range(len(old_idx)):
+        pos[old_idx[i]] = -1
+    for i in range(len(new_idx)):
+        pos[new_idx[i]] = i

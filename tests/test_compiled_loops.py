@@ -1,0 +1,150 @@
+"""The compiled (numba) inner loops equal the numpy expressions they replaced, bit for bit,
+on random inputs: the simulator's frames and the loop's results must not move when an inner
+loop is compiled (``benchmarks/ab_loop.py`` checks the whole loop the same way)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tacdex.control.object_belief import _score_lines
+from tacdex.sim.shapes import Box, _box_lowest_z
+from tacdex.sim.shear import _brush_step, _move_anchors
+
+
+def _numpy_brush(rows, cols, xc, yr, at, ux_prev, uy_prev, carried, R, t, u_per_pa, p):
+    """The brush update as numpy expressions (the shipped code before compilation)."""
+    x, y = xc[cols], yr[rows]
+    new = at < 0
+    ux, uy = ux_prev[at], uy_prev[at]
+    ux[new], uy[new] = carried[:, 0], carried[:, 1]
+    px, py = x + ux, y + uy
+    nx = R[0, 0] * px
+    nx += R[0, 1] * py
+    nx += t[0]
+    nx -= x
+    ny = R[1, 0] * px
+    ny += R[1, 1] * py
+    ny += t[1]
+    ny -= y
+    nx[new], ny[new] = ux[new], uy[new]
+    norm = nx * nx
+    norm += ny * ny
+    np.sqrt(norm, out=norm)
+    u_max = u_per_pa * p
+    slip = norm > u_max
+    scale = np.where(slip, u_max / np.maximum(norm, np.float32(1e-12)), np.float32(1.0))
+    return x, y, nx * scale, ny * scale, slip
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_brush_step_is_the_numpy_update(seed):
+    rng = np.random.default_rng(seed)
+    H, W, n, m = 40, 50, 600, 500
+    xc = (rng.standard_normal(W) * 1e-2).astype(np.float32)
+    yr = (rng.standard_normal(H) * 1e-2).astype(np.float32)
+    rows, cols = rng.integers(0, H, n), rng.integers(0, W, n)
+    at = rng.integers(-1, m, n).astype(np.int32)  # -1: newly touching
+    ux_prev = (rng.standard_normal(m) * 1e-4).astype(np.float32)
+    uy_prev = (rng.standard_normal(m) * 1e-4).astype(np.float32)
+    carried = (rng.standard_normal((int((at < 0).sum()), 2)) * 1e-4).astype(np.float32)
+    th = rng.uniform(-0.05, 0.05)
+    R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]], np.float32)
+    t = (rng.standard_normal(2) * 1e-4).astype(np.float32)
+    p = rng.uniform(0, 2e4, n).astype(np.float32)  # some points slip, some stick
+    u_per_pa = np.float32(0.5 / 1e8)
+    args = (rows, cols, xc, yr, at, ux_prev, uy_prev, carried, R, t, u_per_pa, p)
+    x, y, nx, ny, out, slip = _brush_step(*args)
+    ex, ey, enx, eny, eslip = _numpy_brush(*args)
+    assert 0 < slip.sum() < n
+    for got, want in ((x, ex), (y, ey), (nx, enx), (ny, eny), (out[:, 0], enx), (out[:, 1], eny)):
+        assert got.dtype == want.dtype == np.float32
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(slip, eslip)
+
+
+def test_anchors_move_as_two_scatters():
+    pos = np.full(30, -1, np.int32)
+    old, new = np.array([1, 4, 7, 9]), np.array([4, 5, 9, 20, 21])
+    pos[old] = np.arange(4)
+    want = pos.copy()
+    want[old] = -1
+    want[new] = np.arange(5)
+    _move_anchors(pos, old, new)
+    np.testing.assert_array_equal(pos, want)
+
+
+def _numpy_box_z(box: Box, X_SO, x, y):
+    """:meth:`Box.lowest_surface_z` as numpy expressions (the code before compilation)."""
+    R, c = X_SO[:3, :3], X_SO[:3, 3]
+    lo = hi = inside = None
+    for i in range(3):
+        a, b, d = float(R[0, i]), float(R[1, i]), float(R[2, i])
+        half = 0.5 * float(box.size_m[i])
+        k = -(a * float(c[0]) + b * float(c[1]) + d * float(c[2]))
+        if abs(d) < 1e-12:
+            ok = np.abs(a * x + b * y + k) <= half
+            inside = ok if inside is None else inside & ok
+            continue
+        enter = (-a / d) * x + (-b / d) * y + (-(k + math.copysign(half, d)) / d)
+        leave = enter + 2.0 * half / abs(d)
+        lo = enter if lo is None else np.maximum(lo, enter)
+        hi = leave if hi is None else np.minimum(hi, leave)
+    hit = lo <= hi
+    if inside is not None:
+        hit &= inside
+    return np.where(hit, lo, np.inf).astype(np.float32)
+
+
+@pytest.mark.parametrize("tilted", [True, False])
+def test_box_surface_is_the_numpy_slab_test(tilted):
+    from tacdex.sim.transforms import pose, rpy_matrix
+
+    rng = np.random.default_rng(7)
+    box = Box((0.03, 0.02, 0.015))
+    x, y = rng.uniform(-0.03, 0.03, 5000), rng.uniform(-0.03, 0.03, 5000)
+    for _ in range(20):
+        # an edge-down box, or one flat on a face (two axes parallel to the rays)
+        rpy = rng.uniform(-1, 1, 3) if tilted else (0.0, 0.0, rng.uniform(-3, 3))
+        X = pose(rpy_matrix(*rpy), rng.uniform(-0.005, 0.005, 3) + np.array([0, 0, 0.007]))
+        got = box.lowest_surface_z(X, x, y)
+        want = _numpy_box_z(box, X, x, y)
+        assert np.isfinite(got).any() and np.isinf(got).any()
+        np.testing.assert_array_equal(got, want)
+    assert _box_lowest_z(x[:0], y[:0], np.zeros((3, 4)), np.zeros(3, bool)).shape == (0,)
+
+
+def _numpy_best_line(pts, pairs, tol, stride):
+    a, b = pts[pairs[:, 0]], pts[pairs[:, 1]]
+    d = b - a
+    norm = np.linalg.norm(d, axis=1)
+    ok = norm > 4 * tol
+    if not ok.any():
+        return None
+    a, d = a[ok], d[ok] / norm[ok, None]
+    nx, ny = -d[:, 1], d[:, 0]
+    off = a[:, 0] * nx + a[:, 1] * ny
+    sub = pts[::stride]
+    dist = np.abs(nx[:, None] * sub[:, 0] + ny[:, None] * sub[:, 1] - off[:, None])
+    best = int(np.argmax(np.count_nonzero(dist < tol, axis=1)))
+    return np.abs(pts[:, 0] * nx[best] + pts[:, 1] * ny[best] - off[best]) < tol
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_line_scoring_is_the_numpy_scoring(seed):
+    rng = np.random.default_rng(seed)
+    # two noisy edges of an imprint and clutter, in metres
+    s = rng.uniform(-0.01, 0.01, (2, 300))
+    edge1 = np.stack([s[0], 0.3 * s[0] + 0.002], 1)
+    edge2 = np.stack([0.004 + 0.0 * s[1], s[1]], 1)
+    pts = np.concatenate([edge1, edge2, rng.uniform(-0.01, 0.01, (200, 2))])
+    pts += rng.normal(0, 2e-4, pts.shape)
+    pairs = rng.integers(0, len(pts), (120, 2))
+    ok, inl = _score_lines(pts, pairs, 8e-4, 4)
+    want = _numpy_best_line(pts, pairs, 8e-4, 4)
+    assert ok and want is not None and want.sum() > 100
+    np.testing.assert_array_equal(inl, want)
+    same = np.zeros((5, 2), np.int64)  # every pair degenerate: no line
+    assert not _score_lines(pts, same, 8e-4, 4)[0] and _numpy_best_line(pts, same, 8e-4, 4) is None
