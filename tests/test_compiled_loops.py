@@ -148,3 +148,45 @@ def test_line_scoring_is_the_numpy_scoring(seed):
     np.testing.assert_array_equal(inl, want)
     same = np.zeros((5, 2), np.int64)  # every pair degenerate: no line
     assert not _score_lines(pts, same, 8e-4, 4)[0] and _numpy_best_line(pts, same, 8e-4, 4) is None
+
+
+def test_nearest_grid_answers_as_the_kd_tree():
+    from scipy.spatial import cKDTree
+
+    from tacdex.perception.markers import NearestGrid
+
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        n = int(rng.integers(1, 700))
+        pts = rng.uniform(0, 400, (n, 2))
+        near = pts[rng.integers(0, n, 200)] + rng.normal(0, 4, (200, 2))
+        q = np.concatenate([near, rng.uniform(-50, 450, (100, 2))])
+        gate = float(rng.uniform(2, 9))
+        want = cKDTree(pts).query(q, k=1, distance_upper_bound=gate)
+        got = NearestGrid(pts, gate).query(q)
+        assert np.isfinite(want[0]).any() and np.isinf(want[0]).any()
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+    # a point exactly one gate away is outside it, as for the tree
+    pts, q = np.array([[0.0, 0.0], [10.0, 0.0]]), np.array([[3.0, 0.0], [5.0, 0.0]])
+    d, j = NearestGrid(pts, 3.0).query(q)
+    assert np.isinf(d).all() and (j == 2).all()
+
+
+def test_neighbour_flow_is_the_sparse_product():
+    from tacdex.perception.markers import MarkerTracker
+
+    rng = np.random.default_rng(1)
+    grid = np.stack(np.meshgrid(np.arange(20) * 15.0, np.arange(15) * 15.0), -1).reshape(-1, 2)
+    tracker = MarkerTracker(grid + rng.normal(0, 0.5, grid.shape))
+    adj = tracker._adj
+    for k in range(20):
+        disp, ok = rng.normal(0, 2, grid.shape), rng.random(len(grid)) < 0.7
+        if k == 0:
+            disp[3] = np.nan  # a NaN spreads to its neighbours, as in the product
+        okf = ok.astype(np.float64)
+        count = adj @ okf
+        want = (adj @ (disp * okf[:, None])) / np.maximum(count, 1.0)[:, None]
+        flow, got_count = tracker._neighbour_flow(disp, ok)
+        np.testing.assert_array_equal(got_count, count)
+        np.testing.assert_array_equal(flow, want)

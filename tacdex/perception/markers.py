@@ -20,6 +20,7 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
+from numba import njit
 from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
@@ -247,6 +248,8 @@ class MarkerTracker:
         self._adj = csr_matrix(
             (np.ones(m * kk), (np.repeat(np.arange(m), kk), self._nb.ravel())), shape=(m, m)
         )
+        self._adj.indptr = self._adj.indptr.astype(np.int64)
+        self._adj.indices = self._adj.indices.astype(np.int64)
         self._prev: np.ndarray | None = None
         self._prev_vel = np.zeros_like(ref)
 
@@ -256,15 +259,20 @@ class MarkerTracker:
         self._prev_vel = np.zeros_like(self.ref_px)
 
     def _neighbour_flow(self, disp: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mean displacement of each marker's matched neighbours, and how many there are."""
-        okf = ok.astype(np.float64)
-        count = self._adj @ okf
-        s = self._adj @ (disp * okf[:, None])
-        return s / np.maximum(count, 1.0)[:, None], count
+        """Mean displacement of each marker's matched neighbours, and how many there are:
+        ``adj @ ok`` and ``(adj @ (disp * ok)) / max(count, 1)``, summed in the sparse
+        product's order."""
+        adj = self._adj
+        return _neighbour_mean(
+            adj.indptr,
+            adj.indices,
+            np.ascontiguousarray(disp, dtype=np.float64),
+            np.ascontiguousarray(ok, dtype=np.bool_),
+        )
 
     def _match(
         self,
-        tree: cKDTree | None,
+        tree: NearestGrid | None,
         pred: np.ndarray,
         taken: np.ndarray | None = None,
     ) -> np.ndarray:
@@ -275,7 +283,7 @@ class MarkerTracker:
         m = np.full(len(pred), -1, np.int64)
         if tree is None or len(pred) == 0:
             return m
-        d, j = tree.query(pred, k=1, distance_upper_bound=self.gate_px)
+        d, j = tree.query(pred)
         ok = np.isfinite(d)
         if taken is not None:
             ok[ok] = ~taken[j[ok]]
@@ -311,7 +319,7 @@ class MarkerTracker:
         """
         det = np.asarray(detected_px, np.float64).reshape(-1, 2)
         det = det[np.all(np.isfinite(det), axis=1)]
-        tree = cKDTree(det, balanced_tree=False, compact_nodes=False) if len(det) else None
+        tree = NearestGrid(det, self.gate_px) if len(det) else None
         ref = self.ref_px
         pred = ref.copy() if self._prev is None else self._prev + self._prev_vel
         m = self._match(tree, pred)
@@ -365,3 +373,115 @@ class MarkerTracker:
             self._prev_vel = pos - self._prev
         self._prev = pos
         return MarkerTrack(ref.astype(np.float32), pos.astype(np.float32), found)
+
+
+class NearestGrid:
+    """Nearest detection within a gate, for many queries: the detections bucketed in square
+    cells one gate wide, so a query looks at its own and the 8 neighbouring cells only.
+
+    :meth:`query` answers as ``scipy.spatial.cKDTree(points).query(q, k=1,
+    distance_upper_bound=gate_px)`` does (the same distances, computed the same way, and
+    ``(inf, n)`` where none lies within the gate), at a fraction of its cost for the few
+    hundred markers of a frame (``tests/perception/test_markers.py``).
+
+    Args:
+        points_px: N x 2 finite points (px).
+        gate_px: the gate (px, > 0).
+    """
+
+    def __init__(self, points_px: np.ndarray, gate_px: float) -> None:
+        self.points = np.ascontiguousarray(points_px, dtype=np.float64)
+        self.n = len(self.points)
+        self.gate_px = float(gate_px)
+        self._cells = _grid_build(self.points, self.gate_px)
+
+    def query(self, q_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (px) to and index of the nearest point within the gate, per query."""
+        q = np.ascontiguousarray(q_px, dtype=np.float64).reshape(-1, 2)
+        return _grid_query(self.points, *self._cells, self.gate_px, q)
+
+
+@njit("Tuple((f8, f8, i8, i8, i8[::1], i8[::1]))(f8[:, ::1], f8)", cache=True, nogil=True)
+def _grid_build(pts, cell):
+    """Bucket the points by cell: (x0, y0, columns, rows, start, order), the points of cell
+    ``c`` being ``order[start[c]:start[c + 1]]`` (in index order)."""
+    n = pts.shape[0]
+    x0 = y0 = np.inf
+    x1 = y1 = -np.inf
+    for i in range(n):
+        x0, x1 = min(x0, pts[i, 0]), max(x1, pts[i, 0])
+        y0, y1 = min(y0, pts[i, 1]), max(y1, pts[i, 1])
+    cols = int((x1 - x0) // cell) + 1
+    rows = int((y1 - y0) // cell) + 1
+    key = np.empty(n, np.int64)
+    start = np.zeros(cols * rows + 1, np.int64)
+    for i in range(n):
+        c = int((pts[i, 0] - x0) // cell) + cols * int((pts[i, 1] - y0) // cell)
+        key[i] = c
+        start[c + 1] += 1
+    for c in range(cols * rows):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, np.int64)
+    for i in range(n):
+        order[fill[key[i]]] = i
+        fill[key[i]] += 1
+    return x0, y0, cols, rows, start, order
+
+
+@njit(
+    "Tuple((f8[::1], i8[::1]))(f8[:, ::1], f8, f8, i8, i8, i8[::1], i8[::1], f8, f8[:, ::1])",
+    cache=True,
+    nogil=True,
+)
+def _grid_query(pts, x0, y0, cols, rows, start, order, gate, q):
+    """:meth:`NearestGrid.query`: squared distances ``dx^2 + dy^2`` against ``gate^2``
+    (strictly less), the nearest kept, its square root returned."""
+    m = q.shape[0]
+    n = pts.shape[0]
+    dist = np.full(m, np.inf)
+    idx = np.full(m, n, np.int64)
+    g2 = gate * gate
+    for k in range(m):
+        if not (np.isfinite(q[k, 0]) and np.isfinite(q[k, 1])):
+            continue
+        cx = int(max(min((q[k, 0] - x0) // gate, cols + 1.0), -2.0))
+        cy = int(max(min((q[k, 1] - y0) // gate, rows + 1.0), -2.0))
+        best = g2
+        found = -1
+        for yy in range(max(cy - 1, 0), min(cy + 2, rows)):
+            for xx in range(max(cx - 1, 0), min(cx + 2, cols)):
+                c = xx + cols * yy
+                for s in range(start[c], start[c + 1]):
+                    i = order[s]
+                    dx = pts[i, 0] - q[k, 0]
+                    dy = pts[i, 1] - q[k, 1]
+                    d2 = dx * dx + dy * dy
+                    if d2 < best or (d2 == best and found >= 0 and i < found):
+                        best, found = d2, i
+        if found >= 0:
+            dist[k] = np.sqrt(best)
+            idx[k] = found
+    return dist, idx
+
+
+@njit("Tuple((f8[:, ::1], f8[::1]))(i8[::1], i8[::1], f8[:, ::1], b1[::1])", cache=True, nogil=True)
+def _neighbour_mean(indptr, indices, disp, ok):
+    """Per row of the neighbour matrix (CSR, unit weights): how many of its neighbours are
+    ``ok`` and their mean ``disp``; sums in the stored order from 0, as the sparse product."""
+    m = len(indptr) - 1
+    flow = np.empty((m, 2))
+    count = np.empty(m)
+    for r in range(m):
+        c = s0 = s1 = 0.0
+        for jj in range(indptr[r], indptr[r + 1]):
+            j = indices[jj]
+            w = 1.0 if ok[j] else 0.0
+            c += 1.0 * w
+            s0 += 1.0 * (disp[j, 0] * w)
+            s1 += 1.0 * (disp[j, 1] * w)
+        count[r] = c
+        div = max(c, 1.0)
+        flow[r, 0] = s0 / div
+        flow[r, 1] = s1 / div
+    return flow, count
