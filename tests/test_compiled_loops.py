@@ -190,3 +190,35 @@ def test_neighbour_flow_is_the_sparse_product():
         flow, got_count = tracker._neighbour_flow(disp, ok)
         np.testing.assert_array_equal(got_count, count)
         np.testing.assert_array_equal(flow, want)
+
+
+def test_blob_sums_are_the_bincounts():
+    import cv2
+
+    from tacdex.perception.markers import _blob_sums
+
+    rng = np.random.default_rng(2)
+    hp = rng.integers(0, 60, (120, 160)).astype(np.uint8)
+    hp = cv2.GaussianBlur(hp, (0, 0), 1.5)
+    _, binary = cv2.threshold(hp, 30, 255, cv2.THRESH_BINARY)
+    for ltype in (cv2.CV_16U, cv2.CV_32S):
+        n, labels, _, _ = cv2.connectedComponentsWithStats(binary, connectivity=8, ltype=ltype)
+        rejected = rng.random(n) < 0.3
+        # the numpy form: bincounts over the thresholded pixels in row-major order
+        xy = cv2.findNonZero(binary).reshape(-1, 2)
+        flat = xy[:, 1].astype(np.intp) * binary.shape[1] + xy[:, 0]
+        lab = labels.ravel().take(flat).astype(np.intp)
+        weight = hp.ravel().take(flat).astype(np.float64) - 29.0
+        want = [
+            np.bincount(lab, weights=weight, minlength=n),
+            np.bincount(lab, weights=weight * xy[:, 0].astype(np.float64), minlength=n),
+            np.bincount(lab, weights=weight * xy[:, 1].astype(np.float64), minlength=n),
+        ]
+        want_mask = binary.copy()
+        want_mask.ravel()[flat[rejected.take(lab)]] = 0
+        mask = binary.copy()
+        got = _blob_sums(labels, hp, mask, rejected, 29.0)
+        assert n > 20 and rejected[1:].any()
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_array_equal(g, w)
+        np.testing.assert_array_equal(mask, want_mask)

@@ -113,7 +113,6 @@ def detect_markers_with_mask(
         gray = validate_rgb(rgb_or_gray, "image")[:, :, 0]
     else:
         gray = to_gray(validate_rgb(rgb_or_gray, "image"))
-    width = gray.shape[1]
     blur = cv2.blur(gray, (cfg.window_px, cfg.window_px))
     hp = cv2.subtract(blur, gray)  # markers are darker than their surroundings: hp > 0
     # Robust noise level of the background: the median high-pass value (markers cover only
@@ -139,23 +138,14 @@ def detect_markers_with_mask(
         & (np.maximum(w, h) < 2.5 * np.maximum(np.minimum(w, h), 1))
     )
     keep = np.flatnonzero(good) + 1
-    # work on the thresholded pixels only (a few percent of the image), not on full images
-    xy = cv2.findNonZero(binary).reshape(-1, 2)
-    xs = xy[:, 0].astype(np.float64)
-    ys = xy[:, 1].astype(np.float64)
-    flat = xy[:, 1].astype(np.intp) * width + xy[:, 0]
-    lab = labels.ravel().take(flat).astype(np.intp)
+    # Intensity-weighted centroids over each component's pixels (one pass over the labels,
+    # in row-major order as bincount over the thresholded pixels); the rejected components'
+    # pixels are cleared from the mask.
+    rejected = np.ones(n, np.bool_)
+    rejected[keep] = False
     mask = binary
-    if len(keep) < n - 1:  # clear the rejected components' pixels
-        rejected = np.ones(n, bool)
-        rejected[keep] = False
-        mask.ravel()[flat[rejected.take(lab)]] = 0
-    # Intensity-weighted centroids over each component's pixels.
-    weight = hp.ravel().take(flat).astype(np.float64)
-    weight -= thresh - 1.0
-    sw = np.bincount(lab, weights=weight, minlength=n)[keep]
-    su = np.bincount(lab, weights=weight * xs, minlength=n)[keep]
-    sv = np.bincount(lab, weights=weight * ys, minlength=n)[keep]
+    sums = _blob_sums(labels, hp, mask, rejected, thresh - 1.0)
+    sw, su, sv = sums[0][keep], sums[1][keep], sums[2][keep]
     centres = np.empty((len(keep), 2), np.float32)
     centres[:, 0] = su / sw
     centres[:, 1] = sv / sw
@@ -485,3 +475,32 @@ def _neighbour_mean(indptr, indices, disp, ok):
         flow[r, 0] = s0 / div
         flow[r, 1] = s1 / div
     return flow, count
+
+
+@njit(
+    [
+        "f8[:, ::1](u2[:, :], u1[:, :], u1[:, :], b1[::1], f8)",  # 16-bit labels
+        "f8[:, ::1](i4[:, :], u1[:, :], u1[:, :], b1[::1], f8)",
+    ],
+    cache=True,
+    nogil=True,
+)
+def _blob_sums(labels, hp, mask, rejected, offset):
+    """Per component: the sums of ``w``, ``w u`` and ``w v`` over its pixels, ``w = hp -
+    offset`` (float64; rows of the 3 x n result), accumulated in row-major order; pixels of
+    ``rejected`` components are set to 0 in ``mask``."""
+    n = len(rejected)
+    out = np.zeros((3, n))
+    h, w = labels.shape
+    for v in range(h):
+        for u in range(w):
+            if mask[v, u] == 0:
+                continue
+            k = labels[v, u]
+            if rejected[k]:
+                mask[v, u] = 0
+            wt = float(hp[v, u]) - offset
+            out[0, k] += wt
+            out[1, k] += wt * float(u)
+            out[2, k] += wt * float(v)
+    return out
