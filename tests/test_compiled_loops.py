@@ -222,3 +222,23 @@ def test_blob_sums_are_the_bincounts():
         for g, w in zip(got, want, strict=True):
             np.testing.assert_array_equal(g, w)
         np.testing.assert_array_equal(mask, want_mask)
+
+
+def test_touching_pixels_are_the_numpy_selection():
+    from tacdex.sim.sensor_model import _TOUCH_TOLERANCE, _touching
+
+    rng = np.random.default_rng(3)
+    h, w, n = 60, 80, 2000
+    flat = rng.choice(h * w, n, replace=False)
+    rows, cols = flat // w, flat % w
+    pen_m = rng.uniform(0, 1e-3, n).astype(np.float32)
+    pen_mm = pen_m * np.float32(1e3)
+    skirt = rng.uniform(0, 1.0, (h, w)).astype(np.float32)
+    skirt[rows[:50], cols[:50]] = pen_mm[:50]  # flat-face pixels: skirt = penetration
+    k_n = np.float32(8e7)
+    touch = pen_mm >= skirt.reshape(-1)[rows * w + cols] * _TOUCH_TOLERANCE
+    r, c, p = _touching(rows, cols, pen_m, pen_mm, skirt, k_n)
+    assert 50 <= touch.sum() < n
+    np.testing.assert_array_equal(r, rows[touch])
+    np.testing.assert_array_equal(c, cols[touch])
+    np.testing.assert_array_equal(p, pen_m[touch] * k_n)

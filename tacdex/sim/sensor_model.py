@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import cv2
 import numpy as np
+from numba import njit
 
 from tacdex.errors import ConfigError, SimulationError
 from tacdex.sim import gel
@@ -400,10 +401,10 @@ class GelSlimModel:
             # In contact: penetrated pixels that reach the deformed surface (see gel.py).
             # Inside a flat face the skirt equals the penetration, so the test allows the
             # blur's float32 rounding (and the pyramid's 1e-7 relative error) there.
-            touch = hit_mm >= skirt.reshape(-1)[hr * skirt.shape[1] + hc] * _TOUCH_TOLERANCE
-            lr, lc = hr[touch], hc[touch]
+            lr, lc, p = _touching(
+                hr, hc, hit_pen, hit_mm, skirt, np.float32(cfg.normal_stiffness_n_per_m3)
+            )
             rows, cols = lr + rs.start, lc + cs.start
-            p = hit_pen[touch] * np.float32(cfg.normal_stiffness_n_per_m3)
             if normal_force_n is not None and len(p):
                 if not (math.isfinite(normal_force_n) and normal_force_n >= 0):
                     raise ConfigError("normal_force_n", normal_force_n, "a finite force >= 0 (N)")
@@ -455,3 +456,29 @@ class GelSlimModel:
             tangential_force_n=shear_force,
             object_pose_in_sensor=X_SO.copy(),
         )
+
+
+@njit(
+    "Tuple((i8[::1], i8[::1], f4[::1]))(i8[:], i8[:], f4[:], f4[:], f4[:, :], f4)",
+    cache=True,
+    nogil=True,
+)
+def _touching(rows, cols, pen_m, pen_mm, skirt_mm, k_n):
+    """The penetrated pixels that reach the deformed surface (``pen_mm >= skirt_mm *
+    _TOUCH_TOLERANCE``, float32 as numpy's), in their order: their rows, columns and
+    Winkler pressure ``k_n pen_m`` (Pa)."""
+    n = len(rows)
+    keep = np.empty(n, np.bool_)
+    m = 0
+    for i in range(n):
+        keep[i] = pen_mm[i] >= skirt_mm[rows[i], cols[i]] * _TOUCH_TOLERANCE
+        m += keep[i]
+    r = np.empty(m, np.int64)
+    c = np.empty(m, np.int64)
+    p = np.empty(m, np.float32)
+    j = 0
+    for i in range(n):
+        if keep[i]:
+            r[j], c[j], p[j] = rows[i], cols[i], pen_m[i] * k_n
+            j += 1
+    return r, c, p
