@@ -242,3 +242,48 @@ def test_touching_pixels_are_the_numpy_selection():
     np.testing.assert_array_equal(r, rows[touch])
     np.testing.assert_array_equal(c, cols[touch])
     np.testing.assert_array_equal(p, pen_m[touch] * k_n)
+
+
+def test_box_penetration_pass_is_the_per_point_route():
+    import cv2
+
+    from tacdex.sim.transforms import pose, rpy_matrix
+
+    rng = np.random.default_rng(4)
+    box = Box((0.03, 0.02, 0.015))
+    H, W, mpp = 160, 214, 2.12e-4
+    x_m = ((np.arange(W) - (W - 1) / 2) * mpp).astype(np.float32)
+    y_m = ((np.arange(H) - (H - 1) / 2) * mpp).astype(np.float32)
+    for _ in range(10):
+        X = pose(rpy_matrix(*rng.uniform(-0.3, 0.3, 3)), [0.0, 0.0, 0.0])
+        X[2, 3] = box.lowest_offset(X[:3, :3]) - 1.5e-3  # its lowest point 1.5 mm deep
+        mask = (rng.random((90, 120)) < 0.8).astype(np.uint8)
+        origin, shift = (30, 40), (25, 35)
+        # the route for any shape: candidates, their surface, those below the gel plane
+        nz = cv2.findNonZero(mask).reshape(-1, 2)
+        cr, cc = nz[:, 1].astype(np.intp) + origin[0], nz[:, 0].astype(np.intp) + origin[1]
+        z = box.lowest_surface_z(X, x_m[cc], y_m[cr])
+        hit = np.isfinite(z) & (z < 0)
+        r, c, d = box.penetrating_pixels(X, mask, origin, x_m, y_m, shift)
+        assert 100 < hit.sum() < len(hit)
+        np.testing.assert_array_equal(r, cr[hit] - shift[0])
+        np.testing.assert_array_equal(c, cc[hit] - shift[1])
+        np.testing.assert_array_equal(d, -z[hit])
+
+
+def test_strip_columns_are_the_reduceat_extremes():
+    from tacdex.sim.sensor_model import _strip_columns
+
+    rng = np.random.default_rng(5)
+    rows = np.sort(rng.integers(20, 90, 500))
+    cols = rng.integers(0, 200, 500)
+    cuts = np.rint(np.arange(9) * (120 / 8)).astype(np.int64)
+    c0, c1 = _strip_columns(rows, cols, cuts, 7)
+    at = np.searchsorted(rows, np.stack([cuts[:-1] - 7, cuts[1:] + 7], 1).ravel())
+    pad = np.append(cols, 0)
+    lo, hi = np.minimum.reduceat(pad, at)[::2], np.maximum.reduceat(pad, at)[::2]
+    empty = at[1::2] <= at[::2]
+    assert empty.any() and not empty.all()
+    np.testing.assert_array_equal(c0[~empty], lo[~empty])
+    np.testing.assert_array_equal(c1[~empty], hi[~empty])
+    assert (c1[empty] < c0[empty]).all()

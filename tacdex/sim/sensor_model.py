@@ -30,7 +30,7 @@ from tacdex.sim.markers import (
     pixel_grid,
 )
 from tacdex.sim.shading import Shader
-from tacdex.sim.shapes import Shape
+from tacdex.sim.shapes import Box, Shape
 from tacdex.sim.shear import ShearMemory
 from tacdex.sim.transforms import invert
 
@@ -200,23 +200,19 @@ class GelSlimModel:
         if n < 2 or len(rows) == 0:
             return full
         r = self._reach
-        cuts = np.rint(np.arange(n + 1) * (h / n)).astype(np.intp)
+        cuts = np.rint(np.arange(n + 1) * (h / n)).astype(np.int64)
         # Pixels within reach of strip k: rows in [cut_k - r, cut_k+1 + r), an index range
-        # of the sorted rows; its column extremes by one reduceat over (start, stop) pairs.
-        at = np.searchsorted(rows, np.stack([cuts[:-1] - r, cuts[1:] + r], 1).ravel())
-        pad = np.append(cols, 0)  # reduceat needs every index < len; the pad is never used
-        cmin = np.minimum.reduceat(pad, at)[::2].tolist()
-        cmax = np.maximum.reduceat(pad, at)[::2].tolist()
-        at = at.tolist()
-        cuts = cuts.tolist()
+        # of the sorted rows, and their column extremes.
+        c0, c1 = _strip_columns(np.asarray(rows, np.int64), np.asarray(cols, np.int64), cuts, r)
+        cuts, c0, c1 = cuts.tolist(), c0.tolist(), c1.tolist()
         rects, area = [], 0
         for k in range(n):
-            if at[2 * k + 1] <= at[2 * k]:
+            if c1[k] < c0[k]:
                 continue  # nothing penetrated within reach of these rows
             a, b = cuts[k], cuts[k + 1]
-            c0, c1 = max(cmin[k] - r, 0), min(cmax[k] + r + 1, w)
-            rects.append((slice(a, b), slice(c0, c1)))
-            area += (b - a) * (c1 - c0)
+            lo, hi = max(c0[k] - r, 0), min(c1[k] + r + 1, w)
+            rects.append((slice(a, b), slice(lo, hi)))
+            area += (b - a) * (hi - lo)
         return rects if area < _BAND_GAIN * h * w else full
 
     def _draw(
@@ -272,6 +268,11 @@ class GelSlimModel:
             return none, none, np.zeros(0, np.float32)
         rs, cs = work
         (crs, ccs), cmask = region
+        if isinstance(shape, Box):  # one compiled pass over the candidates
+            r, c, d = shape.penetrating_pixels(
+                X_SO, cmask, (crs.start, ccs.start), self.x_m, self.y_m, (rs.start, cs.start)
+            )
+            return self._checked_depth(r, c, d)
         nz = cv2.findNonZero(cmask)  # (col, row) points in row-major order
         if nz is None:
             return none, none, np.zeros(0, np.float32)
@@ -281,6 +282,13 @@ class GelSlimModel:
         z = shape.lowest_surface_z(X_SO, self.x_m[cc], self.y_m[cr])
         hit = np.isfinite(z) & (z < 0)
         r, c, d = cr[hit] - rs.start, cc[hit] - cs.start, -z[hit]
+        return self._checked_depth(r, c, d)
+
+    def _checked_depth(
+        self, r: np.ndarray, c: np.ndarray, d: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The penetrated pixels, ``d`` capped at the gel's thickness when the model
+        saturates; otherwise an object through the gel raises."""
         peak_mm = float(d.max()) * 1e3 if len(d) else 0.0
         if peak_mm >= self.config.gel_thickness_mm:
             if self.saturate:  # bottomed out: the backing stops the indentation
@@ -482,3 +490,22 @@ def _touching(rows, cols, pen_m, pen_mm, skirt_mm, k_n):
             r[j], c[j], p[j] = rows[i], cols[i], pen_m[i] * k_n
             j += 1
     return r, c, p
+
+
+@njit("Tuple((i8[::1], i8[::1]))(i8[:], i8[:], i8[::1], i8)", cache=True, nogil=True)
+def _strip_columns(rows, cols, cuts, reach):
+    """Per strip ``[cuts[k], cuts[k + 1])``: the least and greatest column of the pixels
+    (``rows`` ascending) within ``reach`` rows of it; (0, -1) where there are none."""
+    n = len(cuts) - 1
+    c0 = np.zeros(n, np.int64)
+    c1 = np.full(n, -1, np.int64)
+    for k in range(n):
+        lo = np.searchsorted(rows, cuts[k] - reach)
+        hi = np.searchsorted(rows, cuts[k + 1] + reach)
+        if hi <= lo:
+            continue
+        a, b = cols[lo], cols[lo]
+        for i in range(lo + 1, hi):
+            a, b = min(a, cols[i]), max(b, cols[i])
+        c0[k], c1[k] = a, b
+    return c0, c1

@@ -135,10 +135,40 @@ class Box:
         plus the slab's thickness along the ray; the surface is where the last slab is
         entered, if before the first is left. Evaluated in float64, returned as float32.
         """
-        R = X_SO[:3, :3]
-        c = X_SO[:3, 3]
         x = np.ascontiguousarray(x, dtype=np.float64)
         y = np.ascontiguousarray(y, dtype=np.float64)
+        return _box_lowest_z(x, y, *self._slabs(X_SO))
+
+    def penetrating_pixels(
+        self,
+        X_SO: np.ndarray,
+        mask: np.ndarray,
+        origin: tuple[int, int],
+        x_m: np.ndarray,
+        y_m: np.ndarray,
+        shift: tuple[int, int],
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The candidate pixels the box penetrates, in one pass: ``mask`` (h x w uint8) marks
+        candidates at image offset ``origin`` (row, col); returns their rows and columns
+        minus ``shift`` and the penetration (m, float32, > 0), in row-major order, as
+        :meth:`lowest_surface_z` at each candidate's (``x_m[col]``, ``y_m[row]``) would."""
+        coef, parallel = self._slabs(X_SO)
+        return _box_penetration(
+            np.ascontiguousarray(mask, dtype=np.uint8),
+            origin[0],
+            origin[1],
+            x_m,
+            y_m,
+            shift[0],
+            shift[1],
+            coef,
+            parallel,
+        )
+
+    def _slabs(self, X_SO: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The slab test's coefficients for pose ``X_SO`` (see :func:`_box_lowest_z`)."""
+        R = X_SO[:3, :3]
+        c = X_SO[:3, 3]
         # per axis i: (-a/d, -b/d, -(k + sign(d) half)/d, 2 half/|d|) of a slab the ray
         # crosses, or (a, b, k, half) of one it runs parallel to (inside everywhere or nowhere)
         coef = np.empty((3, 4))
@@ -153,7 +183,7 @@ class Box:
                 coef[i] = (a, b, k, half)
             else:
                 coef[i] = (-a / d, -b / d, -(k + math.copysign(half, d)) / d, 2.0 * half / abs(d))
-        return _box_lowest_z(x, y, coef, parallel)
+        return coef, parallel
 
     def footprint_below(self, X_SO: np.ndarray, z_max: float) -> np.ndarray | None:
         """Points (N x 2, m) whose convex hull in the x-y plane holds the part below z_max.
@@ -284,31 +314,68 @@ def make_shape(kind: str, size_mm: tuple[float, ...]) -> Shape:
     return Sphere(radius_m=m[0] / 2)
 
 
+@njit("f4(f8, f8, f8[:, :], b1[:])", cache=True, nogil=True, inline="always")
+def _slab_z(x, y, coef, parallel):
+    """The box's lower surface z above (x, y) (m, float32; +inf where the ray misses): the
+    last slab entry ``max_i(enter_i)`` where it comes before the first exit ``min_i(enter_i
+    + thickness_i)`` (and (x, y) lies inside every slab parallel to the ray); float64
+    arithmetic in numpy's order, rounded to float32 at the end."""
+    lo = -np.inf
+    hi = np.inf
+    first = True
+    for i in range(3):
+        a, b, k, w = coef[i, 0], coef[i, 1], coef[i, 2], coef[i, 3]
+        if parallel[i]:
+            if not abs(a * x + b * y + k) <= w:
+                return np.float32(np.inf)
+            continue
+        enter = a * x + b * y + k
+        leave = enter + w
+        if first:
+            lo, hi, first = enter, leave, False
+        else:
+            lo = max(lo, enter)
+            hi = min(hi, leave)
+    return np.float32(lo) if lo <= hi else np.float32(np.inf)
+
+
 @njit("f4[::1](f8[:], f8[:], f8[:, :], b1[:])", cache=True, nogil=True)
 def _box_lowest_z(x, y, coef, parallel):
-    """:meth:`Box.lowest_surface_z` per point: the last slab entry ``max_i(enter_i)`` where
-    it comes before the first exit ``min_i(enter_i + thickness_i)`` (and the point lies
-    inside every slab parallel to the ray), else +inf; float64 arithmetic in numpy's order,
-    the result rounded to float32."""
+    """:meth:`Box.lowest_surface_z` per point (:func:`_slab_z`)."""
     n = len(x)
     out = np.empty(n, np.float32)
     for j in range(n):
-        lo = -np.inf
-        hi = np.inf
-        first = True
-        hit = True
-        for i in range(3):
-            a, b, k, w = coef[i, 0], coef[i, 1], coef[i, 2], coef[i, 3]
-            if parallel[i]:
-                if not abs(a * x[j] + b * y[j] + k) <= w:
-                    hit = False
-                continue
-            enter = a * x[j] + b * y[j] + k
-            leave = enter + w
-            if first:
-                lo, hi, first = enter, leave, False
-            else:
-                lo = max(lo, enter)
-                hi = min(hi, leave)
-        out[j] = np.float32(lo) if (hit and lo <= hi) else np.float32(np.inf)
+        out[j] = _slab_z(x[j], y[j], coef, parallel)
     return out
+
+
+@njit(
+    "Tuple((i8[::1], i8[::1], f4[::1]))(u1[:, ::1], i8, i8, f4[::1], f4[::1], i8, i8, "
+    "f8[:, :], b1[:])",
+    cache=True,
+    nogil=True,
+)
+def _box_penetration(mask, row0, col0, x_m, y_m, row_shift, col_shift, coef, parallel):
+    """:meth:`Box.penetrating_pixels`: row-major over the mask's candidates, those with a
+    finite surface below the gel plane (z < 0)."""
+    h, w = mask.shape
+    cap = 0
+    for v in range(h):
+        for u in range(w):
+            cap += mask[v, u] != 0
+    rows = np.empty(cap, np.int64)
+    cols = np.empty(cap, np.int64)
+    depth = np.empty(cap, np.float32)
+    n = 0
+    for v in range(h):
+        y = np.float64(y_m[v + row0])
+        for u in range(w):
+            if mask[v, u] == 0:
+                continue
+            z = _slab_z(np.float64(x_m[u + col0]), y, coef, parallel)
+            if np.isfinite(z) and z < 0:
+                rows[n] = v + row0 - row_shift
+                cols[n] = u + col0 - col_shift
+                depth[n] = -z
+                n += 1
+    return rows[:n].copy(), cols[:n].copy(), depth[:n].copy()
