@@ -30,7 +30,7 @@ from tacdex.sim.markers import (
     pixel_grid,
 )
 from tacdex.sim.shading import Shader
-from tacdex.sim.shapes import Box, Shape
+from tacdex.sim.shapes import Shape
 from tacdex.sim.shear import ShearMemory
 from tacdex.sim.transforms import invert
 
@@ -263,32 +263,13 @@ class GelSlimModel:
         Returns ``(rows, cols, depth)`` of the pixels the object penetrates (row-major
         order): rows and columns in ``work`` and the penetration (m, float32, > 0).
         """
-        none = np.zeros(0, np.intp)
         if region is None:
-            return none, none, np.zeros(0, np.float32)
+            return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0, np.float32)
         rs, cs = work
         (crs, ccs), cmask = region
-        if isinstance(shape, Box):  # one compiled pass over the candidates
-            r, c, d = shape.penetrating_pixels(
-                X_SO, cmask, (crs.start, ccs.start), self.x_m, self.y_m, (rs.start, cs.start)
-            )
-            return self._checked_depth(r, c, d)
-        nz = cv2.findNonZero(cmask)  # (col, row) points in row-major order
-        if nz is None:
-            return none, none, np.zeros(0, np.float32)
-        nz = nz.reshape(-1, 2)
-        cr = nz[:, 1].astype(np.intp) + crs.start
-        cc = nz[:, 0].astype(np.intp) + ccs.start
-        z = shape.lowest_surface_z(X_SO, self.x_m[cc], self.y_m[cr])
-        hit = np.isfinite(z) & (z < 0)
-        r, c, d = cr[hit] - rs.start, cc[hit] - cs.start, -z[hit]
-        return self._checked_depth(r, c, d)
-
-    def _checked_depth(
-        self, r: np.ndarray, c: np.ndarray, d: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The penetrated pixels, ``d`` capped at the gel's thickness when the model
-        saturates; otherwise an object through the gel raises."""
+        r, c, d = shape.penetrating_pixels(
+            X_SO, cmask, (crs.start, ccs.start), self.x_m, self.y_m, (rs.start, cs.start)
+        )
         peak_mm = float(d.max()) * 1e3 if len(d) else 0.0
         if peak_mm >= self.config.gel_thickness_mm:
             if self.saturate:  # bottomed out: the backing stops the indentation
