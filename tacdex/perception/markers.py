@@ -238,8 +238,8 @@ class MarkerTracker:
         self._adj = csr_matrix(
             (np.ones(m * kk), (np.repeat(np.arange(m), kk), self._nb.ravel())), shape=(m, m)
         )
-        self._adj.indptr = self._adj.indptr.astype(np.int64)
-        self._adj.indices = self._adj.indices.astype(np.int64)
+        # its rows as the compiled neighbour sums read them (the product's storage order)
+        self._adj_rows = (self._adj.indptr.astype(np.int64), self._adj.indices.astype(np.int64))
         self._prev: np.ndarray | None = None
         self._prev_vel = np.zeros_like(ref)
 
@@ -252,10 +252,8 @@ class MarkerTracker:
         """Mean displacement of each marker's matched neighbours, and how many there are:
         ``adj @ ok`` and ``(adj @ (disp * ok)) / max(count, 1)``, summed in the sparse
         product's order."""
-        adj = self._adj
         return _neighbour_mean(
-            adj.indptr,
-            adj.indices,
+            *self._adj_rows,
             np.ascontiguousarray(disp, dtype=np.float64),
             np.ascontiguousarray(ok, dtype=np.bool_),
         )
@@ -372,7 +370,7 @@ class NearestGrid:
     :meth:`query` answers as ``scipy.spatial.cKDTree(points).query(q, k=1,
     distance_upper_bound=gate_px)`` does (the same distances, computed the same way, and
     ``(inf, n)`` where none lies within the gate), at a fraction of its cost for the few
-    hundred markers of a frame (``tests/perception/test_markers.py``).
+    hundred markers of a frame (``tests/test_compiled_loops.py``).
 
     Args:
         points_px: N x 2 finite points (px).
