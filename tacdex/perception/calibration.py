@@ -109,6 +109,18 @@ class Calibration:
         return cv2.perspectiveTransform(pts, self.homography).reshape(-1, 2)
 
 
+def image_scale(mm_per_px: float | None, calibration: Calibration | None) -> float:
+    """A sensor image's scale (mm per px): the one given, else the calibration's, else
+    GelSlim 3.0's."""
+    if mm_per_px is not None:
+        return float(mm_per_px)
+    if calibration is not None:
+        return float(calibration.mm_per_px)
+    from tacdex.sim.config import gelslim3
+
+    return gelslim3().mm_per_px
+
+
 def assign_grid(points_px: np.ndarray, gate: float = 0.35) -> dict[int, tuple[int, int]]:
     """Assign detected marker centres to integer grid (row, col) cells.
 

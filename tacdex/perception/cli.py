@@ -130,28 +130,24 @@ def _add_scale_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration", help="CAL.json from `tacdex calibrate --out`: rectify first")
 
 
-def _scale(args: argparse.Namespace, cal: object | None) -> float:
-    if args.mm_per_px is not None:
-        return float(args.mm_per_px)
-    if cal is not None:
-        return float(cal.mm_per_px)  # type: ignore[attr-defined]
-    from tacdex.sim.config import gelslim3
-
-    return gelslim3().mm_per_px
+def _mm_per_px_arg(args: argparse.Namespace) -> float | None:
+    """``--mm-per-px`` (None when not given), refused unless > 0."""
+    if args.mm_per_px is not None and not args.mm_per_px > 0:
+        raise ConfigError("--mm-per-px", args.mm_per_px, "a scale > 0 (mm per pixel)")
+    return args.mm_per_px
 
 
 def _reference_and_scale(args: argparse.Namespace) -> tuple[object | None, np.ndarray, float]:
     """The calibration (or None), the rectified reference image and the image scale."""
-    from tacdex.perception.calibration import Calibration
+    from tacdex.perception.calibration import Calibration, image_scale
     from tacdex.perception.io import read_image
 
-    if args.mm_per_px is not None and not args.mm_per_px > 0:
-        raise ConfigError("--mm-per-px", args.mm_per_px, "a scale > 0 (mm per pixel)")
+    mm_per_px = _mm_per_px_arg(args)
     cal = Calibration.load(args.calibration) if args.calibration else None
     ref = read_image(args.reference)
     if cal is not None:
         ref = cal.rectify(ref)
-    return cal, ref, _scale(args, cal)
+    return cal, ref, image_scale(mm_per_px, cal)
 
 
 def _indentation_json(
@@ -223,14 +219,12 @@ def _estimate_stream(args: argparse.Namespace, est: Estimator) -> int:
     real-sensor interface (:class:`tacdex.sensor.CameraGelSlim`)."""
     from tacdex.sensor import CameraConfig, CameraGelSlim
 
-    if args.mm_per_px is not None and not args.mm_per_px > 0:
-        raise ConfigError("--mm-per-px", args.mm_per_px, "a scale > 0 (mm per pixel)")
     config = CameraConfig(
         args.sequence if args.camera is None else args.camera,
         reference=args.reference,
         reference_frames=args.reference_frames,
         calibration=args.calibration,
-        mm_per_px=args.mm_per_px,
+        mm_per_px=_mm_per_px_arg(args),
         fps=args.fps,
     )
     with CameraGelSlim(config) as sensor:

@@ -143,13 +143,20 @@ def iter_sequence(source: str | Path) -> Iterator[np.ndarray]:
         raise InputError(f"cannot open video (unknown format or damaged file): {p}")
     n = 0
     try:
-        while True:
-            ok, bgr = cap.read()
-            if not ok:
-                break
+        for rgb in iter_capture(cap):
             n += 1
-            yield np.ascontiguousarray(bgr[:, :, ::-1])
+            yield rgb
     finally:
         cap.release()
     if n == 0:
         raise InputError(f"video contains no readable frames: {p}")
+
+
+def iter_capture(capture: cv2.VideoCapture) -> Iterator[np.ndarray]:
+    """Yield the RGB frames of an opened ``cv2.VideoCapture`` (or anything with its
+    ``read()``) until it delivers none; OpenCV's BGR order is turned into RGB."""
+    while True:
+        ok, bgr = capture.read()
+        if not ok or bgr is None:
+            return
+        yield np.ascontiguousarray(bgr[:, :, ::-1])

@@ -27,12 +27,15 @@ from typing import Protocol
 import numpy as np
 
 from tacdex.errors import ConfigError, InputError
-from tacdex.perception.calibration import Calibration
-from tacdex.perception.io import IMAGE_SUFFIXES, list_image_files, read_image, validate_rgb
+from tacdex.perception.calibration import Calibration, image_scale
+from tacdex.perception.io import (
+    IMAGE_SUFFIXES,
+    iter_capture,
+    iter_sequence,
+    read_image,
+    validate_rgb,
+)
 from tacdex.sim.frame import TactileFrame
-
-#: image scale when neither ``mm_per_px`` nor a calibration is given: GelSlim 3.0 (mm per px)
-DEFAULT_MM_PER_PX = 0.106
 
 
 class EndOfStream(InputError):
@@ -102,12 +105,7 @@ class CameraGelSlim:
     def __init__(self, config: CameraConfig, capture: Capture | None = None) -> None:
         self.config = config
         self.calibration = Calibration.load(config.calibration) if config.calibration else None
-        if config.mm_per_px is not None:
-            self.mm_per_px = float(config.mm_per_px)
-        elif self.calibration is not None:
-            self.mm_per_px = float(self.calibration.mm_per_px)
-        else:
-            self.mm_per_px = DEFAULT_MM_PER_PX
+        self.mm_per_px = image_scale(config.mm_per_px, self.calibration)
         self._capture: Capture | None = None
         self._live = False
         self._frames = self._open(config, capture)
@@ -129,7 +127,7 @@ class CameraGelSlim:
                 raise InputError(f"sensor source not found: {p}")
             if p.is_dir():
                 self.fps = config.fps or 90.0
-                return (read_image(f) for f in list_image_files(p))
+                return iter_sequence(p)
             if p.suffix.lower() in IMAGE_SUFFIXES:
                 raise InputError(f"a single image is not a sensor stream: {p}")
         if capture is None:
@@ -141,15 +139,7 @@ class CameraGelSlim:
         self._live = isinstance(config.source, int)
         own = capture.get(cv2.CAP_PROP_FPS) if not self._live else 0.0
         self.fps = config.fps or (own if own and math.isfinite(own) and own > 0 else 90.0)
-        return self._grab(capture)
-
-    @staticmethod
-    def _grab(capture: Capture) -> Iterator[np.ndarray]:
-        while True:
-            ok, bgr = capture.read()
-            if not ok or bgr is None:
-                return
-            yield np.ascontiguousarray(bgr[:, :, ::-1])  # OpenCV delivers BGR
+        return iter_capture(capture)
 
     def _rectified(self, rgb: np.ndarray) -> np.ndarray:
         rgb = validate_rgb(rgb, "sensor image")
