@@ -192,19 +192,33 @@ def test_neighbour_flow_is_the_sparse_product():
         np.testing.assert_array_equal(flow, want)
 
 
-def test_blob_sums_are_the_bincounts():
+def test_blob_stats_are_opencvs_statistics_and_the_bincounts():
     import cv2
 
-    from tacdex.perception.markers import _blob_sums
+    from tacdex.perception.markers import _clear_blobs, blob_stats
 
     rng = np.random.default_rng(2)
     hp = rng.integers(0, 60, (120, 160)).astype(np.uint8)
     hp = cv2.GaussianBlur(hp, (0, 0), 1.5)
     _, binary = cv2.threshold(hp, 30, 255, cv2.THRESH_BINARY)
     for ltype in (cv2.CV_16U, cv2.CV_32S):
-        n, labels, _, _ = cv2.connectedComponentsWithStats(binary, connectivity=8, ltype=ltype)
-        rejected = rng.random(n) < 0.3
-        # the numpy form: bincounts over the thresholded pixels in row-major order
+        n, labels, cv_stats, _ = cv2.connectedComponentsWithStats(
+            binary, connectivity=8, ltype=ltype
+        )
+        n_plain, plain = cv2.connectedComponents(binary, connectivity=8, ltype=ltype)
+        # the labels alone are the labels the statistics route gives
+        assert n_plain == n
+        np.testing.assert_array_equal(plain, labels)
+        stats, got = blob_stats(labels, hp, n, 29.0)
+        # area and bounding box as OpenCV's statistics (row 0, the background, left zero)
+        np.testing.assert_array_equal(stats[1:, 0], cv_stats[1:, cv2.CC_STAT_AREA])
+        np.testing.assert_array_equal(stats[1:, 1], cv_stats[1:, cv2.CC_STAT_LEFT])
+        np.testing.assert_array_equal(stats[1:, 2], cv_stats[1:, cv2.CC_STAT_TOP])
+        width = stats[1:, 3] - stats[1:, 1] + 1
+        height = stats[1:, 4] - stats[1:, 2] + 1
+        np.testing.assert_array_equal(width, cv_stats[1:, cv2.CC_STAT_WIDTH])
+        np.testing.assert_array_equal(height, cv_stats[1:, cv2.CC_STAT_HEIGHT])
+        # the numpy form of the sums: bincounts over the thresholded pixels in row-major order
         xy = cv2.findNonZero(binary).reshape(-1, 2)
         flat = xy[:, 1].astype(np.intp) * binary.shape[1] + xy[:, 0]
         lab = labels.ravel().take(flat).astype(np.intp)
@@ -214,13 +228,17 @@ def test_blob_sums_are_the_bincounts():
             np.bincount(lab, weights=weight * xy[:, 0].astype(np.float64), minlength=n),
             np.bincount(lab, weights=weight * xy[:, 1].astype(np.float64), minlength=n),
         ]
+        assert n > 20
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_array_equal(g, w)
+        # clearing components: their pixels, and only theirs, leave the mask
+        rejected = rng.random(n) < 0.3
+        rejected[0] = False
+        assert rejected.any()
         want_mask = binary.copy()
         want_mask.ravel()[flat[rejected.take(lab)]] = 0
         mask = binary.copy()
-        got = _blob_sums(labels, hp, mask, rejected, 29.0)
-        assert n > 20 and rejected[1:].any()
-        for g, w in zip(got, want, strict=True):
-            np.testing.assert_array_equal(g, w)
+        _clear_blobs(labels, mask, np.flatnonzero(rejected), stats)
         np.testing.assert_array_equal(mask, want_mask)
 
 

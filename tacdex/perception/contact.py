@@ -20,7 +20,7 @@ import numpy as np
 from tacdex.errors import ConfigError
 from tacdex.perception.io import reference_key, validate_mm_per_px, validate_pair
 from tacdex.perception.line_fit import ridge_offset, wrap_line_angle
-from tacdex.perception.markers import MarkerDetectorConfig, detect_markers_with_mask
+from tacdex.perception.markers import MarkerDetectorConfig, blob_stats, detect_markers_with_mask
 from tacdex.perception.order_stats import quantile
 
 CONTACT_TYPES: tuple[str, ...] = ("none", "point", "line", "patch")
@@ -295,10 +295,10 @@ class ContactDetector:
         raw = cv2.morphologyEx(raw, cv2.MORPH_OPEN, kernel)
         # 16-bit labels (a W x H binary image holds at most W H / 4 8-connected blobs)
         ltype = cv2.CV_16U if raw.size < 4 * 65535 else cv2.CV_32S
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(raw, connectivity=8, ltype=ltype)
+        n, labels = cv2.connectedComponents(raw, connectivity=8, ltype=ltype)
         if n <= 1:
             return np.zeros_like(raw), 1.0
-        areas = stats[1:, cv2.CC_STAT_AREA]
+        areas = blob_stats(labels, raw, n, 0.0)[0][1:, 0]  # (OpenCV's statistics: 2x slower)
         keep = np.flatnonzero(areas >= max(0.15 * areas.max(), 4)) + 1
         if len(keep) < n - 1:  # drop the small components (else keep the mask as it is)
             lut = np.zeros(n, np.uint8)

@@ -1,7 +1,7 @@
 """Marker detection (sub-pixel centroids) and tracking against the reference grid.
 
 Detection (DESIGN.md §4): high-pass the grey image by subtracting a box blur, threshold,
-label blobs with ``cv2.connectedComponentsWithStats``, reject blobs of the wrong size or
+label blobs with ``cv2.connectedComponents``, reject blobs of the wrong size or
 shape, and take intensity-weighted centroids (sub-pixel). The threshold adapts to the
 image noise, so uneven light, vignetting and sensor noise do not need tuning.
 
@@ -122,14 +122,19 @@ def detect_markers_with_mask(
     level = float(np.searchsorted(cdf, cdf[-1] * 0.5))
     thresh = max(cfg.min_contrast, cfg.threshold_sigmas * 1.4826 * max(level, 0.5))
     _, binary = cv2.threshold(hp, thresh, 255, cv2.THRESH_BINARY)
-    # 16-bit labels: an 8-connected binary image of H x W px holds at most H W / 4 blobs
+    # 16-bit labels: an 8-connected binary image of H x W px holds at most H W / 4 blobs.
+    # The labels alone, then every component's area, bounding box and weighted sums in one
+    # compiled pass: OpenCV's own statistics cost twice its labelling here.
     ltype = cv2.CV_16U if binary.size < 4 * 65535 else cv2.CV_32S
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8, ltype=ltype)
+    n, labels = cv2.connectedComponents(binary, connectivity=8, ltype=ltype)
     if n <= 1:
         return MarkerDetection(np.zeros((0, 2), np.float32), np.zeros_like(gray), 0.0)
-    area = stats[1:, cv2.CC_STAT_AREA]
-    w = stats[1:, cv2.CC_STAT_WIDTH]
-    h = stats[1:, cv2.CC_STAT_HEIGHT]
+    # Intensity-weighted centroids over each component's pixels, accumulated in row-major
+    # order (as bincount over the thresholded pixels).
+    stats, sums = blob_stats(labels, hp, n, thresh - 1.0)
+    area = stats[1:, 0]
+    w = stats[1:, 3] - stats[1:, 1] + 1
+    h = stats[1:, 4] - stats[1:, 2] + 1
     # size, fill of the bounding box (> 0.4) and aspect (< 2.5): compact round blobs only
     good = (
         (area >= cfg.min_area_px)
@@ -138,13 +143,9 @@ def detect_markers_with_mask(
         & (np.maximum(w, h) < 2.5 * np.maximum(np.minimum(w, h), 1))
     )
     keep = np.flatnonzero(good) + 1
-    # Intensity-weighted centroids over each component's pixels (one pass over the labels,
-    # in row-major order as bincount over the thresholded pixels); the rejected components'
-    # pixels are cleared from the mask.
-    rejected = np.ones(n, np.bool_)
-    rejected[keep] = False
     mask = binary
-    sums = _blob_sums(labels, hp, mask, rejected, thresh - 1.0)
+    if len(keep) < n - 1:  # the rejected components' pixels are cleared from the mask
+        _clear_blobs(labels, mask, np.flatnonzero(~good) + 1, stats)
     sw, su, sv = sums[0][keep], sums[1][keep], sums[2][keep]
     centres = np.empty((len(keep), 2), np.float32)
     centres[:, 0] = su / sw
@@ -477,28 +478,56 @@ def _neighbour_mean(indptr, indices, disp, ok):
 
 @njit(
     [
-        "f8[:, ::1](u2[:, :], u1[:, :], u1[:, :], b1[::1], f8)",  # 16-bit labels
-        "f8[:, ::1](i4[:, :], u1[:, :], u1[:, :], b1[::1], f8)",
+        "Tuple((i8[:, ::1], f8[:, ::1]))(u2[:, :], u1[:, :], i8, f8)",  # 16-bit labels
+        "Tuple((i8[:, ::1], f8[:, ::1]))(i4[:, :], u1[:, :], i8, f8)",
     ],
     cache=True,
     nogil=True,
 )
-def _blob_sums(labels, hp, mask, rejected, offset):
-    """Per component: the sums of ``w``, ``w u`` and ``w v`` over its pixels, ``w = hp -
-    offset`` (float64; rows of the 3 x n result), accumulated in row-major order; pixels of
-    ``rejected`` components are set to 0 in ``mask``."""
-    n = len(rejected)
+def blob_stats(labels, hp, n, offset):
+    """Per component ``k`` of ``n`` labels: ``stats[k]`` = (area, u_min, v_min, u_max,
+    v_max) and the sums of ``w``, ``w u`` and ``w v`` over its pixels, ``w = hp - offset``
+    (float64; rows of the 3 x n ``sums``), accumulated in row-major order. Row 0 (the
+    background) is left zero."""
+    stats = np.zeros((n, 5), np.int64)
+    stats[:, 1] = labels.shape[1]
+    stats[:, 2] = labels.shape[0]
+    stats[:, 3] = -1
+    stats[:, 4] = -1
+    stats[0, 1:] = 0
     out = np.zeros((3, n))
     h, w = labels.shape
     for v in range(h):
         for u in range(w):
-            if mask[v, u] == 0:
-                continue
             k = labels[v, u]
-            if rejected[k]:
-                mask[v, u] = 0
+            if k == 0:
+                continue
+            st = stats[k]
+            st[0] += 1
+            st[1] = min(st[1], u)
+            st[2] = min(st[2], v)
+            st[3] = max(st[3], u)
+            st[4] = max(st[4], v)
             wt = float(hp[v, u]) - offset
             out[0, k] += wt
             out[1, k] += wt * float(u)
             out[2, k] += wt * float(v)
-    return out
+    return stats, out
+
+
+@njit(
+    [
+        "void(u2[:, :], u1[:, :], i8[::1], i8[:, ::1])",
+        "void(i4[:, :], u1[:, :], i8[::1], i8[:, ::1])",
+    ],
+    cache=True,
+    nogil=True,
+)
+def _clear_blobs(labels, mask, ids, stats):
+    """Set ``mask`` to 0 on the pixels of the components ``ids`` (their bounding boxes from
+    :func:`blob_stats` bound the search)."""
+    for k in ids:
+        for v in range(stats[k, 2], stats[k, 4] + 1):
+            for u in range(stats[k, 1], stats[k, 3] + 1):
+                if labels[v, u] == k:
+                    mask[v, u] = 0
