@@ -204,3 +204,28 @@ def test_type_bias_shifts_the_contact_type_decision(box_edge_slide):
         CNNEstimator(type_bias=(0.0, 1.0))
     with pytest.raises(ConfigError, match="type_bias"):
         CNNEstimator(type_bias=(0.0, 0.0, math.nan, 0.0))
+
+
+def test_lines_the_image_does_not_confirm_are_withheld(box_edge_slide):
+    from tacdex.perception.cnn.refine import LineRefiner, RefineConfig
+
+    _, frames = box_edge_slide
+    strict = RefineConfig(min_pixels=10**6)  # no band can hold this much signal
+    out = {}
+    for verify in (True, False):
+        est = CNNEstimator(verify_lines=verify)
+        est.refiner = LineRefiner(strict)
+        raw = CNNEstimator(refine=False)
+        est.reset()
+        raw.reset()
+        out[verify] = [(est.estimate(f), raw.estimate(f)) for f in frames[:10]]
+    lines = 0
+    for (held, raw), (kept, _) in zip(out[True], out[False], strict=True):
+        assert held.contact.type == raw.contact.type == kept.contact.type
+        if raw.contact.type == "line":
+            lines += 1
+            assert held.contact.line is None  # unconfirmed: a line contact without a line
+            assert kept.contact.line.angle_rad == raw.contact.line.angle_rad  # the CNN's own
+        # the slip state does not depend on whether the line was confirmed
+        assert held.slip.state == kept.slip.state == raw.slip.state
+    assert lines >= 3

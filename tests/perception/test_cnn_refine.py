@@ -37,11 +37,16 @@ def test_refiner_recovers_the_true_line(box_edge_slide):
     assert np.all(np.array(after)[:, 0] < np.array(before)[:, 0])
 
 
-def test_refiner_keeps_the_line_without_signal(box_edge_slide):
+def test_refiner_does_not_confirm_a_line_the_image_does_not_show(box_edge_slide):
     _, frames = box_edge_slide
     f = frames[0]
     guess = LineEstimate(0.3, 1e-3, 0.02, 0.01, 1e-4)
-    same = LineRefiner().refine(f.rgb_ref, f.rgb_ref, f.mm_per_px, guess, 1e-3)
-    assert same is guess
+    # no contact at all: nothing in the band
+    assert LineRefiner().refine(f.rgb_ref, f.rgb_ref, f.mm_per_px, guess, 1e-3) is None
+    # a real edge, but the guess crosses it at 30 deg: the refit would turn past 8 deg
+    f = frames[-1]
+    t = f.contact_line
+    crossing = LineEstimate(t[0] + math.radians(30.0), t[1], t[2], math.radians(1.0), 0.2e-3)
+    assert LineRefiner().refine(f.rgb, f.rgb_ref, f.mm_per_px, crossing, 1.5e-3) is None
     with pytest.raises(ConfigError, match="iterations"):
         RefineConfig(iterations=0)

@@ -6,9 +6,11 @@ markers), :class:`~tacdex.perception.estimator.Estimate` out. The contact model 
 presence, type, line (with 1-sigma uncertainties), centroid and area from one frame; the
 contact region (:attr:`ContactEstimate.mask`) is drawn from that geometry (a rectangle
 along the line, or a disc of the predicted area), not segmented; a line is sharpened on
-the image by :mod:`tacdex.perception.cnn.refine`. The slip model reads the grey
-differences of the last ``CLIP`` frames; no marker detection runs (markers passed in as
-``markers_px`` are matched to the reference grid and returned, but not needed). Call
+the image by :mod:`tacdex.perception.cnn.refine` and reported only when the image confirms
+it (``verify_lines``: else the contact stays a line contact without a ``line``). The slip
+model reads the grey differences of the last ``CLIP`` frames; no marker detection runs
+(markers passed in as ``markers_px`` are matched to the reference grid and returned, but
+not needed). Call
 :meth:`CNNEstimator.reset` between sequences.
 
 Speed: both images are reduced once per frame (:func:`~tacdex.perception.cnn.preprocess.halve`
@@ -124,6 +126,13 @@ class CNNEstimator(Estimator):
             (only used for ``markers_px`` given to :meth:`estimate_images`).
         refine: sharpen the CNN line on the image (:mod:`tacdex.perception.cnn.refine`);
             False gives the network's own line.
+        verify_lines: with ``refine``, report a line only when the image confirms it
+            (the refinement finds the line's signal in its band and refits it within
+            ``max_turn_deg``); otherwise the contact stays a ``"line"`` contact with
+            ``line`` None. The unconfirmed lines are the network's guesses on faint or
+            corrupted contacts (a median error of about 4 deg on development seeds
+            2000-2001 of the eval scenarios, against 0.2-0.5 deg for confirmed ones).
+            False keeps the network's line there.
         slip_switch: per-frame probability of a change of slip state in the temporal
             filter over the slip model's outputs (a forward pass of a hidden Markov model
             whose transitions keep the state with probability ``1 - slip_switch``); 1
@@ -150,6 +159,7 @@ class CNNEstimator(Estimator):
         slip_path: str | Path | None = None,
         min_markers: int = 9,
         refine: bool = True,
+        verify_lines: bool = True,
         slip_switch: float = SLIP_SWITCH,
         slip_class_weights: tuple[float, float, float, float] = SLIP_CLASS_WEIGHTS,
         type_bias: tuple[float, float, float, float] = CONTACT_TYPE_BIAS,
@@ -178,6 +188,7 @@ class CNNEstimator(Estimator):
         self.backend = contact_rt if contact_rt == slip_rt else f"{contact_rt}+{slip_rt}"
         self.min_markers = min_markers
         self.refiner = LineRefiner() if refine else None
+        self.verify_lines = bool(verify_lines)
         self.pre = Preprocessor(CONTACT_SIZE)
         self._tracker: MarkerTracker | None = None
         self._ref_key: tuple | None = None
@@ -337,9 +348,11 @@ class CNNEstimator(Estimator):
             return contact
         line = contact.line
         width_m = contact.area_mm2 * 1e-6 / max(line.length_m, 1e-4)
-        contact.line = self.refiner.refine(
+        refined = self.refiner.refine(
             rgb, rgb_ref, mm_per_px, line, width_m, half, ref_half, contact.centroid_px
         )
+        if refined is not None or self.verify_lines:
+            contact.line = refined
         return contact
 
     def _slip_state(

@@ -12,9 +12,9 @@ and offset uncertainty), smoothed mostly along the line, thresholded relative to
 band's own signal over the noise of the strip's outer rows: the principal axis of the
 signal-weighted pixels gives the angle, and the ridge between the
 edge's two flanks (:func:`tacdex.perception.line_fit.ridge_offset`) gives the offset.
-Noise, light changes or marker residue outside the band cannot pull the fit; when the band
-holds too little signal, or the refit moves further than the CNN's uncertainty allows, the
-CNN line is kept.
+Noise, light changes or marker residue outside the band cannot pull the fit. When the band
+holds too little signal, or the refit turns further than ``max_turn_deg`` from the CNN
+line, the image does not confirm the line and :meth:`LineRefiner.refine` says so (None).
 """
 
 from __future__ import annotations
@@ -114,8 +114,8 @@ class LineRefiner:
         half: np.ndarray | None = None,
         ref_half: np.ndarray | None = None,
         centre_px: tuple[float, float] | None = None,
-    ) -> LineEstimate:
-        """The refined line (or ``line`` unchanged when the image cannot support a refit).
+    ) -> LineEstimate | None:
+        """The refined line, or None when the image does not confirm ``line``.
 
         Args:
             rgb, rgb_ref: uint8 image and no-contact reference (validated by the caller).
@@ -205,14 +205,14 @@ class LineRefiner:
             vals = diff[band]
             above = vals[vals > floor]
             if above.size < cfg.min_pixels:
-                return line
+                return None
             thresh = max(floor, cfg.relative * quantile(above, 0.9))
             # flat indices and take: a boolean mask of the 3-channel strip is ~5x slower
             sel = np.flatnonzero(band & (diff > thresh))
             px, py = x.take(sel), y.take(sel)
             n = len(px)
             if n < cfg.min_pixels:
-                return line
+                return None
             # moments weighted by the signal: pixels that flicker across the threshold
             # with the noise carry little weight
             wt = diff.take(sel)
@@ -227,7 +227,7 @@ class LineRefiner:
             a_new = wrap_line_angle(0.5 * math.atan2(2 * cxy, cxx - cyy))
             turn = (a_new - line.angle_rad + math.pi / 2) % math.pi - math.pi / 2
             if abs(math.degrees(turn)) > cfg.max_turn_deg:
-                return line
+                return None
             a = a_new
             ca, sa = math.cos(a), math.sin(a)
             off_px = -sa * cx + ca * cy

@@ -54,7 +54,7 @@ def temporal_features(
             *np.log(np.clip(np.asarray(p, np.float64), 1e-6, 1.0)),
             math.log1p(max(contact.area_mm2, 0.0)),
             min(speed, 20.0),
-            float(contact.line is not None),
+            float(contact.type == "line"),  # (a line contact whose line went unconfirmed too)
             min(frames / 10.0, 3.0),
         ]
     )
