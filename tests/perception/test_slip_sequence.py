@@ -181,7 +181,12 @@ def test_temporal_head_of_the_cnn_path(tmp_path, box_edge_slide):
     x = temporal_features(np.array([0.1, 0.6, 0.2, 0.1]), moved, np.array([10.0, 20.0]), 5)
     np.testing.assert_allclose(x[:4], np.log([0.1, 0.6, 0.2, 0.1]))
     assert x[4] == pytest.approx(np.log1p(0.5)) and x[5] == pytest.approx(5.0)
-    assert x[6] == 0.0 and x[7] == pytest.approx(0.5)
+    # a line contact, even one whose line the image did not confirm (line None)
+    assert x[6] == 1.0 and x[7] == pytest.approx(0.5)
+    patch = ContactEstimate(
+        True, "patch", (13.0, 24.0), 50.0, 0.5, None, None, z((4, 4), bool), 1, (4, 4)
+    )
+    assert temporal_features(np.array([0.1, 0.6, 0.2, 0.1]), patch, None, 5)[6] == 0.0
     head = TemporalSlip(gross)
     p = np.array([0.0, 0.9, 0.05, 0.05])
     assert [head.step(c, p)[0] for _ in range(3)] == [2, 3, 3]
