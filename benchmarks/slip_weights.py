@@ -55,9 +55,11 @@ def record(network: str, seeds: list[int], episodes: int) -> dict[str, np.ndarra
     }
 
 
-def replay(rec: dict[str, np.ndarray], weights: np.ndarray) -> np.ndarray:
+def replay(
+    rec: dict[str, np.ndarray], weights: np.ndarray, slipping_weights: np.ndarray | None = None
+) -> np.ndarray:
     """The states :func:`~tacdex.perception.slip_sequence.decide` would report with
-    ``weights`` (no contact stays none)."""
+    ``weights`` (and ``slipping_weights`` once slipping; no contact stays none)."""
     out = rec["shown"].copy()
     prev, last_ep = 1, None
     for i, (ep, p) in enumerate(zip(rec["episode"], rec["p"], strict=True)):
@@ -66,8 +68,22 @@ def replay(rec: dict[str, np.ndarray], weights: np.ndarray) -> np.ndarray:
         if rec["shown"][i] == 0 or not np.all(np.isfinite(p)):
             prev = 1  # contact lost: the filter starts over
             continue
-        out[i] = prev = decide(p, weights, prev)[0]
+        out[i] = prev = decide(p, weights, prev, slipping_weights)[0]
     return out
+
+
+def flagged_early(rec: dict[str, np.ndarray], states: np.ndarray) -> tuple[float, int]:
+    """Share of the episodes with gross slip whose ``states`` call partial slip before the
+    true onset of gross slip (``tacdex eval``'s ``fraction_detected_before_gross``), and
+    their number."""
+    events = early = 0
+    for ep in np.unique(rec["episode"]):
+        m = rec["episode"] == ep
+        truth, shown = rec["truth"][m], states[m]
+        if (truth == 3).any():
+            events += 1
+            early += bool((shown[: int(np.argmax(truth == 3))] == 2).any())
+    return (early / events if events else float("nan")), events
 
 
 def main() -> None:

@@ -222,6 +222,9 @@ class SlipEstimate:
         flow_mean_px, flow_max_px: mean and largest marker displacement from the reference
             over the contact markers (px).
         displacement_px: M x 2 marker displacement field from the reference (px), or None.
+        features: the learned classifier's input features of this frame, or None.
+        probabilities: the classifier's p(stick, partial, gross) of this frame before its
+            decision rule, or None (no contact, or the rule-based tests).
         slip_fraction: the classifier's estimate of the share of the contact area that
             slips (0-1; NaN when the classifier has no such read-out).
     """

@@ -208,10 +208,14 @@ class SlipGRU:
             out[i], h = self.step(x, h, None if markers is None else markers[i])
         return out
 
-    def filter(self, weights: tuple[float, float, float] | None = None) -> SlipGRUFilter:
+    def filter(
+        self,
+        weights: tuple[float, float, float] | None = None,
+        slipping_weights: tuple[float, float, float] | None = None,
+    ) -> SlipGRUFilter:
         """A fresh causal filter (the slip detector's interface) over this network; see
-        :class:`SlipGRUFilter` for ``weights``."""
-        return SlipGRUFilter(self, weights)
+        :class:`SlipGRUFilter` for ``weights`` and ``slipping_weights``."""
+        return SlipGRUFilter(self, weights, slipping_weights)
 
     def save(self, path: str | Path) -> None:
         """Write the weights as an npz (plain arrays, no pickle), via a temporary name."""
@@ -243,12 +247,24 @@ class SlipGRU:
             return cls(features=tuple(str(s) for s in z["features"]), **arrays)
 
 
-def decide(p: np.ndarray, weights: np.ndarray, previous: int) -> tuple[int, float]:
+def _class_weights(name: str, weights: tuple[float, float, float] | None) -> np.ndarray:
+    """Weights of p(stick, partial, gross), checked (None: 1 each)."""
+    w = np.ones(3) if weights is None else np.asarray(weights, np.float64)
+    if w.shape != (3,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise ConfigError(name, weights, "3 positive numbers (stick, partial, gross)")
+    return w
+
+
+def decide(
+    p: np.ndarray, weights: np.ndarray, previous: int, slipping_weights: np.ndarray | None = None
+) -> tuple[int, float]:
     """The reported state (1 stick, 2 partial, 3 gross) and its probability, from a frame's
-    p(stick, partial, gross): the most probable class after ``weights``, except that gross
-    slip straight after stick (``previous`` == 1) is reported as partial slip, with the
-    probability of slipping at all."""
-    state = int(np.argmax(p * weights)) + 1
+    p(stick, partial, gross): the most probable class after ``weights`` (after
+    ``slipping_weights`` instead, when given, once the previous state is partial or gross
+    slip), except that gross slip straight after stick (``previous`` == 1) is reported as
+    partial slip, with the probability of slipping at all."""
+    w = weights if previous == 1 or slipping_weights is None else slipping_weights
+    state = int(np.argmax(p * w)) + 1
     if state == 3 and previous == 1:
         return 2, float(p[1] + p[2])
     return state, float(p[state - 1])
@@ -258,18 +274,26 @@ class SlipGRUFilter:
     """Causal state estimate over one contact with a :class:`SlipGRU`.
 
     The state is the most probable class (after ``weights`` on p(stick, partial, gross),
-    default 1 each), except that gross slip straight after stick is reported as partial
-    slip (partial slip always comes first, as in the forward filter of
+    default 1 each; after ``slipping_weights`` instead, when given, while the last reported
+    state is partial or gross slip), except that gross slip straight after stick is reported
+    as partial slip (partial slip always comes first, as in the forward filter of
     :class:`~tacdex.perception.slip_learned.SlipFilter`). ``reset()`` at contact loss or a
     new episode.
     """
 
-    def __init__(self, model: SlipGRU, weights: tuple[float, float, float] | None = None) -> None:
+    def __init__(
+        self,
+        model: SlipGRU,
+        weights: tuple[float, float, float] | None = None,
+        slipping_weights: tuple[float, float, float] | None = None,
+    ) -> None:
         self.model = model
-        w = np.ones(3) if weights is None else np.asarray(weights, np.float64)
-        if w.shape != (3,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
-            raise ConfigError("weights", weights, "3 positive numbers (stick, partial, gross)")
-        self._w = w
+        self._w = _class_weights("weights", weights)
+        self._w_slipping = (
+            None
+            if slipping_weights is None
+            else _class_weights("slipping_weights", slipping_weights)
+        )
         self._h: np.ndarray | None = None
         self._state = 1
         #: the network's slipping share of the contact area at the last update (0-1; NaN
@@ -301,6 +325,6 @@ class SlipGRUFilter:
         if markers is not None and not np.all(np.isfinite(markers)):
             markers = np.where(np.isfinite(markers), markers, 0.0)
         p, self.slip_fraction, self._h = self.model.advance(x, self._h, markers)
-        state, belief = decide(p, self._w, self._state)
+        state, belief = decide(p, self._w, self._state, self._w_slipping)
         self._state = state
         return state, belief, p

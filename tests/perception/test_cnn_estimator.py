@@ -181,7 +181,9 @@ def test_shipped_weights_meet_the_line_goals(held_out_scores):
 # Issue 7's slip goals, not met on this set: strict, so meeting one turns its test red (and
 # the marker must then go).
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 7 open: CNN slip accuracy 0.79-0.84, goal 0.97")
+@pytest.mark.xfail(
+    strict=True, reason="issue 7 open: CNN slip accuracy 0.75-0.85 on the bench sets, goal 0.97"
+)
 def test_shipped_weights_meet_the_slip_accuracy_goal(held_out_scores):
     assert held_out_scores["slip_accuracy"] >= 0.97
 

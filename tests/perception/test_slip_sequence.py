@@ -108,6 +108,34 @@ def test_filter_reports_partial_before_gross_in_every_contact():
     assert all(b - a <= 1 for a, b in itertools.pairwise(states))
 
 
+def test_the_partial_weight_can_hold_only_while_sticking():
+    from tacdex.perception.slip_sequence import decide
+
+    p = np.array([0.30, 0.25, 0.45])  # gross slip most probable, partial slip close behind
+    w = np.array([1.0, 4.0, 1.0])
+    # from stick, weighted: partial (incipient slip flagged); gross would be partial anyway
+    assert decide(p, w, 1)[0] == 2 and decide(p, np.ones(3), 1)[0] == 2
+    # once slipping, the same weights hold gross back as partial; plain weights let it through
+    assert decide(p, w, 2)[0] == 2
+    assert decide(p, w, 2, np.ones(3)) == (3, 0.45)
+    # the slipping weights never apply from stick
+    assert decide(np.array([0.6, 0.3, 0.1]), w, 1, np.ones(3))[0] == 2
+    assert decide(np.array([0.6, 0.3, 0.1]), w, 2, np.ones(3))[0] == 1
+    # and through the filter, on a network that gives p on every frame: the static weights
+    # hold the contact at partial slip, the slipping weights let it on to gross slip
+    h, z = 2, np.zeros
+    net = SlipGRU(
+        z(F), np.ones(F), z((h, F)), z(h), z((3 * h, h)), z(3 * h), z((3 * h, h)), z(3 * h),
+        z((3, 2 * h)), np.log(p),
+    )  # fmt: skip
+    held = net.filter(tuple(w))
+    assert [held.update(np.zeros(F))[0] for _ in range(3)] == [2, 2, 2]
+    released = net.filter(tuple(w), (1.0, 1.0, 1.0))
+    assert [released.update(np.zeros(F))[0] for _ in range(3)] == [2, 3, 3]
+    with pytest.raises(ConfigError, match="slipping_weights"):
+        net.filter(None, (1.0, 0.0, 1.0))
+
+
 def test_file_round_trip_and_bad_files(tmp_path, small_gru):
     small_gru.save(tmp_path / "g.npz")
     back = SlipGRU.load(tmp_path / "g.npz")

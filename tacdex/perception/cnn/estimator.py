@@ -370,7 +370,14 @@ class CNNEstimator(Estimator):
         state = SlipState(int(np.argmax(p)) if state_id is None else state_id)
         conf = float(p[state] / max(p.sum(), 1e-9))
         n_in = int(contact.mask_at(track.markers_px[track.found]).sum()) if track is not None else 0
-        return SlipEstimate(state, conf, n_contact_markers=n_in, displacement_px=disp)
+        q = p[1:] / max(float(p[1:].sum()), 1e-12)
+        return SlipEstimate(
+            state,
+            conf,
+            n_contact_markers=n_in,
+            displacement_px=disp,
+            probabilities=(float(q[0]), float(q[1]), float(q[2])),
+        )
 
     def estimate_images(
         self,
@@ -494,7 +501,9 @@ class CNNEstimator(Estimator):
         temporal = (
             None
             if self._temporal is None
-            else TemporalSlip(self._temporal.model, self._temporal.weights)
+            else TemporalSlip(
+                self._temporal.model, self._temporal.weights, self._temporal.slipping_weights
+            )
         )
         states: list[int | None] = [None] * n
         for i, c in enumerate(contacts):

@@ -60,23 +60,38 @@ def temporal_features(
     )
 
 
-#: weights of the head's p(stick, partial, gross) before the arg-max: partial x 4, chosen on
-#: development seeds 122-129 (head fitted on 100-121; 204 gross-slip events) as the smallest
-#: of {1, 1.5, 2, 3, 4} that flags partial slip before gross slip in >= 95 % of the events
-#: (the issue's goal): 0.956, per-frame accuracy 0.823, against 0.882 and 0.746 for the CNN's
-#: own per-frame arg-max (unweighted head: 0.765 and 0.865)
+#: weights of the head's p(stick, partial, gross) before the arg-max while the contact is
+#: reported as sticking: partial x 4, chosen on development seeds 122-129 (head fitted on
+#: 100-121; 204 gross-slip events) as the smallest of {1, 1.5, 2, 3, 4} that flags partial
+#: slip before gross slip in >= 95 % of the events (the issue's goal): 0.956, per-frame
+#: accuracy 0.823, against 0.882 and 0.746 for the CNN's own per-frame arg-max (unweighted
+#: head: 0.765 and 0.865)
 PARTIAL_WEIGHT: tuple[float, float, float] = (1.0, 4.0, 1.0)
+#: the weights once partial or gross slip is reported: none, the plain arg-max (the partial
+#: bias is there to flag incipient slip early; kept on after that, it held gross slip back as
+#: partial). Replayed on the head's recorded outputs, development seeds 122-129
+#: (``python benchmarks/cnn_slip_rule.py``): the same 0.956 of the events flagged, per-frame
+#: accuracy 0.805 -> 0.825 (all frames, as rendered and under ``--hard``)
+SLIPPING_WEIGHT: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
 
 class TemporalSlip:
-    """Causal slip state over the frames of a contact from the CNN slip model's outputs."""
+    """Causal slip state over the frames of a contact from the CNN slip model's outputs.
+
+    ``weights`` apply while the contact is reported as sticking, ``slipping_weights`` once it
+    is reported to slip (see :class:`~tacdex.perception.slip_sequence.SlipGRUFilter`).
+    """
 
     def __init__(
-        self, model: SlipGRU, weights: tuple[float, float, float] = PARTIAL_WEIGHT
+        self,
+        model: SlipGRU,
+        weights: tuple[float, float, float] = PARTIAL_WEIGHT,
+        slipping_weights: tuple[float, float, float] | None = SLIPPING_WEIGHT,
     ) -> None:
         self.model = model.expect(CNN_SLIP_FEATURES)
         self.weights = weights
-        self._filter = model.filter(weights)
+        self.slipping_weights = slipping_weights
+        self._filter = model.filter(weights, slipping_weights)
         self._prev: np.ndarray | None = None
         self._frames = 0
 

@@ -1,0 +1,112 @@
+"""The CNN path's slip decision rule, replayed on the temporal head's outputs; prints JSON.
+
+Runs the CNN estimator (shipped weights, temporal slip head on) over the ``tacdex eval``
+episodes of the given development seeds, each as rendered and under the ``--hard``
+corruption, and records per frame the true state, the reported state and the head's
+p(stick, partial, gross) before its decision rule. The head's hidden state does not depend
+on its decisions, so every rule can be replayed on the recording
+(:func:`slip_weights.replay`): the partial-slip weight while the contact is reported as
+sticking (``PARTIAL_WEIGHT``, which buys the early flag of incipient slip) and the weights
+once it slips (``SLIPPING_WEIGHT``). For each rule it prints the per-frame accuracy (all
+frames) and the share of the gross-slip events flagged as partial slip before their onset.
+
+Choose on development seeds (the default, 122-129: those ``PARTIAL_WEIGHT`` was chosen on),
+never on the seeds a figure is reported for.
+
+Usage: python benchmarks/cnn_slip_rule.py [--seeds 122-129] [--episodes 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+
+import numpy as np
+from slip_weights import flagged_early, replay
+
+from tacdex.perception.cnn.augment import harden_frames
+from tacdex.perception.cnn.estimator import CNNEstimator
+from tacdex.perception.cnn.slip_temporal import PARTIAL_WEIGHT, SLIPPING_WEIGHT
+from tacdex.perception.scenarios import render_case, sample_cases
+from tacdex.perception.slip_fit import parse_seeds
+
+FROM_STICK = (1.0, 2.0, 3.0, 4.0, 6.0)  # the partial weight while sticking
+SLIPPING = (None, (1.0, 0.5, 1.0), (1.0, 1.0, 1.0), (1.0, 2.0, 1.0), (1.0, 1.0, 1.5))
+
+
+def record(seeds: list[int], episodes: int) -> dict[str, np.ndarray]:
+    """Per frame: episode id, true state, reported state, the head's p(stick, partial, gross)."""
+    import torch
+
+    torch.set_num_threads(1)
+    est = CNNEstimator()
+    ep, truth, shown, probs = [], [], [], []
+    k = 0
+    for seed in seeds:
+        for i, case in enumerate(sample_cases(seed, episodes)):
+            frames = render_case(case)
+            radius_px = case.sensor.marker_radius_mm / frames[0].mm_per_px
+            hard = harden_frames(frames, radius_px, np.random.default_rng([seed, i, 99]))
+            for episode in (frames, hard):
+                est.reset()
+                for frame in episode:
+                    e = est.estimate(frame)
+                    p = e.slip.probabilities
+                    ep.append(k)
+                    truth.append(int(frame.slip_state))
+                    shown.append(int(e.slip.state))
+                    probs.append((np.nan,) * 3 if p is None else p)
+                k += 1
+    return {
+        "episode": np.array(ep),
+        "truth": np.array(truth),
+        "shown": np.array(shown),
+        "p": np.array(probs, np.float64),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="122-129", help="seed range A-B or list A,B,...")
+    ap.add_argument("--episodes", type=int, default=20, help="episodes per seed")
+    args = ap.parse_args()
+    seeds = parse_seeds(args.seeds)
+    rec = record(seeds, args.episodes)
+    truth = rec["truth"]
+    rules = []
+    for wp, slipping in itertools.product(FROM_STICK, SLIPPING):
+        w = np.array([1.0, wp, 1.0])
+        states = replay(rec, w, None if slipping is None else np.array(slipping))
+        flag, _ = flagged_early(rec, states)
+        rules.append(
+            {
+                "partial_weight_while_sticking": wp,
+                "weights_once_slipping": "the same" if slipping is None else list(slipping),
+                "accuracy": float((states == truth).mean()),
+                "flagged_before_gross": flag,
+            }
+        )
+    shipped = replay(rec, np.array(PARTIAL_WEIGHT), np.array(SLIPPING_WEIGHT))
+    print(
+        json.dumps(
+            {
+                "seeds": seeds,
+                "frames": len(truth),
+                "gross_events": flagged_early(rec, shipped)[1],
+                "shipped": {
+                    "partial_weight": list(PARTIAL_WEIGHT),
+                    "slipping_weights": list(SLIPPING_WEIGHT),
+                    "accuracy_reported": float((rec["shown"] == truth).mean()),
+                    "accuracy_replayed": float((shipped == truth).mean()),
+                    "flagged_before_gross": flagged_early(rec, shipped)[0],
+                },
+                "rules": rules,
+            },
+            indent=1,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
