@@ -16,6 +16,9 @@ slip (``estimate_sequence``, the ``dataset process`` path); ratios are CNN / Ope
 (:mod:`tacdex.perception.cnn.runtime`).
 ``line_frames_found_by_both`` compares the angle errors on the frames where both families
 found a line (the overall medians charge a family for the harder frames only it finds).
+``cnn_verify_lines_off`` gives the CNN's line figures with ``verify_lines=False`` (the
+network's line kept where the image does not confirm it), and ``cnn_unconfirmed_lines``
+counts those withheld lines and their median angle error, beside the confirmed ones'.
 """
 
 from __future__ import annotations
@@ -111,6 +114,18 @@ def common_frames(a: np.ndarray, b: np.ndarray) -> dict[str, object]:
     }
 
 
+def unconfirmed(verified: np.ndarray, raw: np.ndarray) -> dict[str, object]:
+    """The lines the CNN withholds because the image does not confirm them: per-frame angle
+    errors (deg, NaN: no line) with ``verify_lines`` on (``verified``) and off (``raw``)."""
+    held = np.isnan(verified) & np.isfinite(raw)
+    kept = np.isfinite(verified)
+    return {
+        "frames": int(held.sum()),
+        "angle_err_median_deg": float(np.median(raw[held])) if held.any() else None,
+        "confirmed_angle_err_median_deg": float(np.median(verified[kept])) if kept.any() else None,
+    }
+
+
 def model_latency(calls: int = 200) -> dict[str, dict[str, float]]:
     """CPU ms per batch-1 call of each shipped model under each inference runtime (best of
     three rounds of ``calls``; the runtimes interleaved, one thread)."""
@@ -166,11 +181,17 @@ def main(argv: list[str] | None = None) -> int:
         "frames": sum(map(len, normal)),
     }
     cnn = CNNEstimator()
+    raw_lines = CNNEstimator(verify_lines=False)
     for name, eps in (("normal", normal), ("hard", hard)):
         opencv = OpenCVEstimator(slip=SlipConfig(network=args.slip_network))
         (o, o_ang), (c, c_ang) = run(opencv, eps), run(cnn, eps)
+        r, r_ang = run(raw_lines, eps)
         res = {"opencv": o, "cnn": c}
         res["line_frames_found_by_both"] = common_frames(c_ang, o_ang)
+        res["cnn_verify_lines_off"] = {
+            k: r[k] for k in ("line_angle_err_deg", "line_offset_err_mm", "line_detection_rate")
+        }
+        res["cnn_unconfirmed_lines"] = unconfirmed(c_ang, r_ang)
         res["ratio_cnn_over_opencv"] = {
             "angle_median": _ratio(
                 c["line_angle_err_deg"]["median"], o["line_angle_err_deg"]["median"]
