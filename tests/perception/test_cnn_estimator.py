@@ -231,3 +231,26 @@ def test_lines_the_image_does_not_confirm_are_withheld(box_edge_slide):
         # the slip state does not depend on whether the line was confirmed
         assert held.slip.state == kept.slip.state == raw.slip.state
     assert lines >= 3
+
+
+def test_slip_probabilities_replay_to_the_reported_states(cnn, box_edge_slide):
+    """The CNN's SlipEstimate carries the temporal head's p(stick, partial, gross) before its
+    decision rule; the rule replayed on them (benchmarks/cnn_slip_rule.py) gives the states."""
+    from tacdex.perception.cnn.slip_temporal import PARTIAL_WEIGHT, SLIPPING_WEIGHT
+    from tacdex.perception.slip_sequence import decide
+
+    _, frames = box_edge_slide
+    cnn.reset()
+    prev, replayed, reported = 1, [], []
+    for f in frames:
+        e = cnn.estimate(f)
+        p = e.slip.probabilities
+        if not e.contact.contact:
+            assert p is None
+            prev = 1
+            continue
+        assert p is not None and np.isclose(sum(p), 1.0) and min(p) >= 0.0
+        prev = decide(np.array(p), np.array(PARTIAL_WEIGHT), prev, np.array(SLIPPING_WEIGHT))[0]
+        replayed.append(prev)
+        reported.append(int(e.slip.state))
+    assert len(reported) >= 10 and len(set(reported)) >= 2 and replayed == reported
