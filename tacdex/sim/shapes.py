@@ -78,26 +78,31 @@ def _local_rays(
     return origins, R[2, :].copy()
 
 
-def _penetration_by_rays(
-    shape: Box | Cylinder | Sphere,
-    X_SO: np.ndarray,
-    mask: np.ndarray,
-    origin: tuple[int, int],
-    x_m: np.ndarray,
-    y_m: np.ndarray,
-    shift: tuple[int, int],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``penetrating_pixels`` of any shape: its :meth:`lowest_surface_z` at every candidate
-    (row-major, as ``cv2.findNonZero`` lists them), those below the gel plane kept."""
-    nz = cv2.findNonZero(mask)
-    if nz is None:
-        return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0, np.float32)
-    nz = nz.reshape(-1, 2)
-    rows = nz[:, 1].astype(np.intp) + origin[0]
-    cols = nz[:, 0].astype(np.intp) + origin[1]
-    z = shape.lowest_surface_z(X_SO, x_m[cols], y_m[rows])
-    hit = np.isfinite(z) & (z < 0)
-    return rows[hit] - shift[0], cols[hit] - shift[1], -z[hit]
+class _PenetrationByRays:
+    """``penetrating_pixels`` for a shape with a :meth:`lowest_surface_z` (cylinders and
+    spheres; the box has a compiled pass of its own)."""
+
+    def penetrating_pixels(
+        self,
+        X_SO: np.ndarray,
+        mask: np.ndarray,
+        origin: tuple[int, int],
+        x_m: np.ndarray,
+        y_m: np.ndarray,
+        shift: tuple[int, int],
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The candidate pixels the shape penetrates (see :meth:`Box.penetrating_pixels`):
+        its :meth:`lowest_surface_z` at every candidate (row-major, as ``cv2.findNonZero``
+        lists them), those below the gel plane kept."""
+        nz = cv2.findNonZero(mask)
+        if nz is None:
+            return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0, np.float32)
+        nz = nz.reshape(-1, 2)
+        rows = nz[:, 1].astype(np.intp) + origin[0]
+        cols = nz[:, 0].astype(np.intp) + origin[1]
+        z = self.lowest_surface_z(X_SO, x_m[cols], y_m[rows])  # type: ignore[attr-defined]
+        hit = np.isfinite(z) & (z < 0)
+        return rows[hit] - shift[0], cols[hit] - shift[1], -z[hit]
 
 
 _CORNERS = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
@@ -226,7 +231,7 @@ class Box:
 
 
 @dataclass(frozen=True)
-class Cylinder:
+class Cylinder(_PenetrationByRays):
     """A cylinder of ``radius_m`` and ``length_m`` with its axis along the object's x axis."""
 
     radius_m: float
@@ -249,18 +254,6 @@ class Cylinder:
         lo = np.maximum(lo, qlo)
         hi = np.minimum(hi, qhi)
         return np.where(lo <= hi, lo, np.inf)
-
-    def penetrating_pixels(
-        self,
-        X_SO: np.ndarray,
-        mask: np.ndarray,
-        origin: tuple[int, int],
-        x_m: np.ndarray,
-        y_m: np.ndarray,
-        shift: tuple[int, int],
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The candidate pixels the shape penetrates: see :meth:`Box.penetrating_pixels`."""
-        return _penetration_by_rays(self, X_SO, mask, origin, x_m, y_m, shift)
 
     def footprint_below(self, X_SO: np.ndarray, z_max: float) -> np.ndarray | None:
         n_ang, n_len = 96, 33
@@ -288,7 +281,7 @@ class Cylinder:
 
 
 @dataclass(frozen=True)
-class Sphere:
+class Sphere(_PenetrationByRays):
     """A sphere of ``radius_m``."""
 
     radius_m: float
@@ -308,18 +301,6 @@ class Sphere:
         r2 = dx * dx + dy * dy
         h2 = self.radius_m**2 - r2
         return np.where(h2 >= 0, c[2] - np.sqrt(np.maximum(h2, 0)), np.inf).astype(np.float32)
-
-    def penetrating_pixels(
-        self,
-        X_SO: np.ndarray,
-        mask: np.ndarray,
-        origin: tuple[int, int],
-        x_m: np.ndarray,
-        y_m: np.ndarray,
-        shift: tuple[int, int],
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The candidate pixels the shape penetrates: see :meth:`Box.penetrating_pixels`."""
-        return _penetration_by_rays(self, X_SO, mask, origin, x_m, y_m, shift)
 
     def footprint_below(self, X_SO: np.ndarray, z_max: float) -> np.ndarray | None:
         c = X_SO[:3, 3]
