@@ -23,7 +23,7 @@ import itertools
 import json
 
 import numpy as np
-from slip_weights import flagged_early, replay
+from slip_weights import flagged_early, record_episodes, replay
 
 from tacdex.perception.cnn.augment import harden_frames
 from tacdex.perception.cnn.estimator import CNNEstimator
@@ -36,34 +36,21 @@ SLIPPING = (None, (1.0, 0.5, 1.0), (1.0, 1.0, 1.0), (1.0, 2.0, 1.0), (1.0, 1.0, 
 
 
 def record(seeds: list[int], episodes: int) -> dict[str, np.ndarray]:
-    """Per frame: episode id, true state, reported state, the head's p(stick, partial, gross)."""
+    """Per frame: episode number, true state, reported state, the head's p(stick, partial,
+    gross), over every episode as rendered and then under ``--hard``."""
     import torch
 
     torch.set_num_threads(1)
-    est = CNNEstimator()
-    ep, truth, shown, probs = [], [], [], []
-    k = 0
-    for seed in seeds:
-        for i, case in enumerate(sample_cases(seed, episodes)):
-            frames = render_case(case)
-            radius_px = case.sensor.marker_radius_mm / frames[0].mm_per_px
-            hard = harden_frames(frames, radius_px, np.random.default_rng([seed, i, 99]))
-            for episode in (frames, hard):
-                est.reset()
-                for frame in episode:
-                    e = est.estimate(frame)
-                    p = e.slip.probabilities
-                    ep.append(k)
-                    truth.append(int(frame.slip_state))
-                    shown.append(int(e.slip.state))
-                    probs.append((np.nan,) * 3 if p is None else p)
-                k += 1
-    return {
-        "episode": np.array(ep),
-        "truth": np.array(truth),
-        "shown": np.array(shown),
-        "p": np.array(probs, np.float64),
-    }
+
+    def both_looks():
+        for seed in seeds:
+            for i, case in enumerate(sample_cases(seed, episodes)):
+                frames = render_case(case)
+                radius_px = case.sensor.marker_radius_mm / frames[0].mm_per_px
+                yield frames
+                yield harden_frames(frames, radius_px, np.random.default_rng([seed, i, 99]))
+
+    return record_episodes(CNNEstimator(), both_looks())
 
 
 def main() -> None:

@@ -33,26 +33,33 @@ GRID_PARTIAL = (0.7, 0.85, 1.0, 1.2, 1.4, 1.7, 2.0, 2.5)
 GRID_GROSS = (0.7, 0.85, 1.0, 1.2, 1.5)
 
 
-def record(network: str, seeds: list[int], episodes: int) -> dict[str, np.ndarray]:
-    """Per frame: episode id, true state, reported state, p(stick, partial, gross)."""
-    est = load_estimator("opencv", network)
+def record_episodes(est, episodes) -> dict[str, np.ndarray]:
+    """Run ``est`` over ``episodes`` (frame lists, each after a reset); per frame: episode
+    number, true state, reported state, the classifier's p(stick, partial, gross) (NaN
+    where it gave none)."""
     ep, truth, shown, probs = [], [], [], []
-    for seed in seeds:
-        for k, case in enumerate(sample_cases(seed, episodes)):
-            est.reset()
-            for frame in render_case(case):
-                e = est.estimate(frame)
-                p = e.slip.probabilities
-                ep.append(seed * 1000 + k)
-                truth.append(int(frame.slip_state))
-                shown.append(int(e.slip.state))
-                probs.append((np.nan,) * 3 if p is None else p)
+    for k, frames in enumerate(episodes):
+        est.reset()
+        for frame in frames:
+            e = est.estimate(frame)
+            p = e.slip.probabilities
+            ep.append(k)
+            truth.append(int(frame.slip_state))
+            shown.append(int(e.slip.state))
+            probs.append((np.nan,) * 3 if p is None else p)
     return {
         "episode": np.array(ep),
         "truth": np.array(truth),
         "shown": np.array(shown),
         "p": np.array(probs, np.float64),
     }
+
+
+def record(network: str, seeds: list[int], episodes: int) -> dict[str, np.ndarray]:
+    """:func:`record_episodes` of the OpenCV estimator with slip network ``network`` over
+    the ``tacdex eval`` episodes of ``seeds``."""
+    cases = (case for seed in seeds for case in sample_cases(seed, episodes))
+    return record_episodes(load_estimator("opencv", network), (render_case(c) for c in cases))
 
 
 def replay(

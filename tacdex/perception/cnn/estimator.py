@@ -130,9 +130,10 @@ class CNNEstimator(Estimator):
             (the refinement finds the line's signal in its band and refits it within
             ``max_turn_deg``); otherwise the contact stays a ``"line"`` contact with
             ``line`` None. The unconfirmed lines are the network's guesses on faint or
-            corrupted contacts (a median error of about 4 deg on development seeds
-            2000-2001 of the eval scenarios, against 0.2-0.5 deg for confirmed ones).
-            False keeps the network's line there.
+            corrupted contacts (median angle errors of 3.5-11.4 deg on development seeds
+            2000-2003 of the eval scenarios, against 0.06-0.48 deg for the confirmed ones:
+            ``benchmarks/bench_cnn.py``'s ``cnn_unconfirmed_lines``). False keeps the
+            network's line there.
         slip_switch: per-frame probability of a change of slip state in the temporal
             filter over the slip model's outputs (a forward pass of a hidden Markov model
             whose transitions keep the state with probability ``1 - slip_switch``); 1
