@@ -16,6 +16,9 @@ slip (``estimate_sequence``, the ``dataset process`` path); ratios are CNN / Ope
 (:mod:`tacdex.perception.cnn.runtime`).
 ``line_frames_found_by_both`` compares the angle errors on the frames where both families
 found a line (the overall medians charge a family for the harder frames only it finds).
+``no_contact`` gives each family's false-contact rate on frames of the same sensors with
+the object held clear of the gel (:func:`tacdex.perception.scenarios.render_clear`, under
+the same ``--hard`` look as their episode), as ``tacdex eval`` reports it.
 ``cnn_verify_lines_off`` gives the CNN's line figures with ``verify_lines=False`` (the
 network's line kept where the image does not confirm it), and ``cnn_unconfirmed_lines``
 counts those withheld lines and their median angle error, beside the confirmed ones'.
@@ -35,8 +38,8 @@ import torch
 from tacdex.perception.cnn.augment import harden_frames
 from tacdex.perception.cnn.estimator import CNNEstimator
 from tacdex.perception.estimator import OpenCVEstimator
-from tacdex.perception.evaluation import line_errors
-from tacdex.perception.scenarios import render_case, sample_cases
+from tacdex.perception.evaluation import CLEAR_FRAMES, line_errors
+from tacdex.perception.scenarios import render_case, render_clear, sample_cases
 from tacdex.perception.slip import SlipConfig
 from tacdex.sim.frame import SlipState, TactileFrame
 
@@ -98,6 +101,17 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> tuple[dict[str, object
         "latency_ms_median_by_stage": {k: float(np.median(v)) for k, v in stages.items()},
     }
     return summary, np.array(per_frame)
+
+
+def false_contact_rate(estimator, clear: list[list[TactileFrame]]) -> float | None:
+    """Fraction of no-contact frames (one sequence per sensor) reported as contact."""
+    hits = frames = 0
+    for seq in clear:
+        estimator.reset()
+        for f in seq:
+            hits += bool(estimator.estimate(f).contact.contact)
+            frames += 1
+    return hits / frames if frames else None
 
 
 def common_frames(a: np.ndarray, b: np.ndarray) -> dict[str, object]:
@@ -171,10 +185,16 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     cases = sample_cases(args.seed, args.n)
     normal = [render_case(c) for c in cases]
+    clear = {"normal": [render_clear(c, CLEAR_FRAMES) for c in cases], "hard": []}
     hard = []
     for i, (c, frames) in enumerate(zip(cases, normal, strict=True)):
         radius_px = c.sensor.marker_radius_mm / frames[0].mm_per_px
-        hard.append(harden_frames(frames, radius_px, np.random.default_rng([args.seed, i, 99])))
+        # one look for the episode and its clear frames, as tacdex eval --hard draws it
+        both = harden_frames(
+            frames + clear["normal"][i], radius_px, np.random.default_rng([args.seed, i, 99])
+        )
+        hard.append(both[: len(frames)])
+        clear["hard"].append(both[len(frames) :])
     out: dict[str, object] = {
         "seed": args.seed,
         "episodes": args.n,
@@ -187,6 +207,11 @@ def main(argv: list[str] | None = None) -> int:
         (o, o_ang), (c, c_ang) = run(opencv, eps), run(cnn, eps)
         r, r_ang = run(raw_lines, eps)
         res = {"opencv": o, "cnn": c}
+        res["no_contact"] = {
+            "frames": sum(map(len, clear[name])),
+            "opencv_false_contact_rate": false_contact_rate(opencv, clear[name]),
+            "cnn_false_contact_rate": false_contact_rate(cnn, clear[name]),
+        }
         res["line_frames_found_by_both"] = common_frames(c_ang, o_ang)
         res["cnn_verify_lines_off"] = {
             k: r[k] for k in ("line_angle_err_deg", "line_offset_err_mm", "line_detection_rate")

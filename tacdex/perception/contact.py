@@ -3,7 +3,8 @@
 Pipeline (DESIGN.md §4): both images are reduced by ``scale`` (area averaging), the dark
 markers are removed by a grey-level closing, the per-pixel colour difference is normalised
 by the reference brightness (so vignetting and uneven light cancel), smoothed, thresholded
-at a noise-adaptive level, cleaned with morphology and hole-filled. From the region's
+at a noise-adaptive level (cell by cell: the normalisation amplifies the camera's noise where
+the gel is dark), cleaned with morphology and hole-filled. From the region's
 moments come the centroid, area and an equivalent ellipse; a line-like region (box edge,
 cylinder side) gives the contact line: angle from +u towards +v, signed offset from the
 image centre along the normal ``n = (-sin a, cos a)`` and length.
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -48,6 +50,9 @@ class ContactConfig:
         point_max_area_mm2: compact, filled regions up to this area are point-like.
         hollow_patch: a region whose raw (unfilled) mask covers less than this fraction of
             its filled area is a flat patch (a flat face shades only at its rim).
+        adaptive_floor: scale the noise floor with the difference's local noise level (the
+            brightness normalisation amplifies the camera's noise where the gel is dark,
+            see :meth:`ContactDetector.region`); False: one floor for the whole image.
     """
 
     scale: int = 2
@@ -62,6 +67,7 @@ class ContactConfig:
     line_elongation: float = 3.0
     point_max_area_mm2: float = 150.0
     hollow_patch: float = 0.6
+    adaptive_floor: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.scale, int) and 1 <= self.scale <= 8):
@@ -194,6 +200,15 @@ class ContactEstimate:
         }
 
 
+class _Reference(NamedTuple):
+    """The no-contact reference as the difference needs it (reduced grid)."""
+
+    reduced: np.ndarray  # H' x W' x 3 uint8
+    gain: np.ndarray  # 255 / local brightness, float32
+    valid: np.ndarray  # 1 away from the reference's markers, 0 on them, float32
+    noise: np.ndarray  # the difference's noise relative to its median level (gain / median)
+
+
 class ContactDetector:
     """Contact region and geometry from (image, reference); caches the processed reference."""
 
@@ -203,7 +218,7 @@ class ContactDetector:
         self.config = config or ContactConfig()
         self.marker_config = markers or MarkerDetectorConfig()
         self._ref_key: tuple[int, tuple[int, ...], bytes] | None = None
-        self._ref_proc: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._ref_proc: _Reference | None = None
         #: signed, smoothed per-channel difference of the last call (reduced grid, H' x W' x 3)
         self.signed = np.zeros((0, 0, 3), np.float32)
         #: core region of the last call (reduced grid, bool)
@@ -229,13 +244,17 @@ class ContactDetector:
             marker_mask = cv2.dilate(marker_mask, np.ones((2 * k + 1, 2 * k + 1), np.uint8))
         return self._reduce(cv2.bitwise_not(marker_mask)).astype(np.float32) / 255
 
-    def _reference(self, rgb_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _reference(self, rgb_ref: np.ndarray) -> _Reference:
         key = reference_key(rgb_ref)
         if key != self._ref_key or self._ref_proc is None:
             ref = self._reduce(rgb_ref)
             bright = cv2.GaussianBlur(ref.astype(np.float32).mean(axis=2), (0, 0), 8.0)
             gain = (255.0 / np.maximum(bright, 8.0)).astype(np.float32)
-            self._ref_proc = (ref, gain, self._valid(None, rgb_ref))
+            # a camera's noise is about the same in grey levels all over the image, so the
+            # brightness normalisation amplifies it where the gel is dark (vignetted
+            # corners, the far side of uneven light) and damps it where the gel is bright
+            noise = (gain / float(np.median(gain))).astype(np.float32)
+            self._ref_proc = _Reference(ref, gain, self._valid(None, rgb_ref), noise)
             self._ref_key = key
         return self._ref_proc
 
@@ -249,7 +268,7 @@ class ContactDetector:
         are summed over the channels. ``marker_mask`` (H x W uint8, non-zero on markers of
         ``rgb``) is computed when not given.
         """
-        ref, gain, valid_ref = self._reference(rgb_ref)
+        ref, gain, valid_ref, _ = self._reference(rgb_ref)
         valid = self._valid(marker_mask, rgb)
         np.multiply(valid, valid_ref, out=valid)
         s = max(self.config.smooth_sigma_px, 0.5)
@@ -278,19 +297,41 @@ class ContactDetector:
         self.signed = d
         return cv2.transform(np.abs(d), _SUM_CHANNELS)
 
-    def region(self, diff: np.ndarray) -> tuple[np.ndarray, float]:
-        """Binary contact region (uint8 0/1, reduced grid) and its raw-fill fraction."""
+    def region(self, diff: np.ndarray, noise: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+        """Binary contact region (uint8 0/1, reduced grid) and its raw-fill fraction.
+
+        The noise floor is ``threshold_sigmas`` robust standard deviations of the
+        difference. ``noise`` (reduced grid; the reference's gain over its median) is the
+        difference's noise level cell by cell relative to the typical one: the floor is
+        then measured on ``diff / noise`` and scaled back by ``noise``, so it stands the
+        same number of noise units above the noise everywhere (a constant false-alarm
+        rate: higher in dark, vignetted corners, lower on the bright gel). None: one
+        floor for the whole image.
+        """
         cfg = self.config
-        sub = diff[::3, ::3].ravel()
+        sub = diff[::3, ::3]
+        if noise is not None:
+            sub = sub / noise[::3, ::3]
+        sub = sub.ravel()
         med = quantile(sub, 0.5)
         mad = quantile(np.abs(sub - med), 0.5)
-        floor = max(cfg.min_threshold, med + cfg.threshold_sigmas * 1.4826 * mad)
-        above = diff[diff > floor]
+        z_floor = med + cfg.threshold_sigmas * 1.4826 * mad
+        floor = max(cfg.min_threshold, z_floor)
+        if noise is None:
+            floor_map: float | np.ndarray = floor
+        else:
+            floor_map = np.multiply(noise, z_floor, dtype=np.float32)
+            np.maximum(floor_map, cfg.min_threshold, out=floor_map)
+        above = diff[diff > floor_map]
         # robust peak: a high percentile of the contact signal, not the maximum (one stray
         # marker residue must not move the threshold)
         peak = quantile(above, 0.9) if above.size >= 10 else floor
         thresh = max(floor, cfg.relative * peak)
-        raw = cv2.threshold(diff, thresh, 1, cv2.THRESH_BINARY)[1].astype(np.uint8)
+        if noise is None:
+            raw = cv2.threshold(diff, thresh, 1, cv2.THRESH_BINARY)[1].astype(np.uint8)
+        else:
+            np.maximum(floor_map, cfg.relative * peak, out=floor_map)
+            raw = np.greater(diff, floor_map).view(np.uint8)
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
         raw = cv2.morphologyEx(raw, cv2.MORPH_OPEN, kernel)
         # 16-bit labels (a W x H binary image holds at most W H / 4 8-connected blobs)
@@ -327,7 +368,8 @@ class ContactDetector:
         cfg = self.config
         h, w = rgb.shape[:2]
         diff = self.difference(rgb, rgb_ref, marker_mask)
-        small, fill = self.region(diff)
+        noise = self._reference(rgb_ref).noise if cfg.adaptive_floor else None
+        small, fill = self.region(diff, noise)
         mom = cv2.moments(small, binaryImage=True)
         area_px = float(mom["m00"]) * cfg.scale**2
         area_mm2 = area_px * mm_per_px**2

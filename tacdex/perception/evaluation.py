@@ -4,7 +4,10 @@
 simulator, runs the OpenCV estimator on every frame using only the images, the reference and
 ``mm_per_px``, and compares with the simulator's ground truth: line angle and offset
 errors, contact IoU, per-frame slip accuracy over the four states, F1 of partial slip, how
-early partial slip is flagged before gross slip, and per-stage latency.
+early partial slip is flagged before gross slip, and per-stage latency. Each episode's
+sensor also gives a few frames with the object held clear of the gel
+(:func:`~tacdex.perception.scenarios.render_clear`, run as a sequence of their own): the
+fraction the estimator reports as contact is ``no_contact.false_contact_rate``.
 """
 
 from __future__ import annotations
@@ -16,8 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from tacdex.perception.estimator import Estimator, OpenCVEstimator
-from tacdex.perception.scenarios import render_case, sample_cases
+from tacdex.perception.scenarios import render_case, render_clear, sample_cases
 from tacdex.sim.frame import SlipState, TactileFrame
+
+#: no-contact frames rendered per episode (the object held clear of the gel)
+CLEAR_FRAMES = 4
 
 
 def line_errors(
@@ -54,6 +60,8 @@ class _Acc:
     early: int = 0
     latency: dict[str, list[float]] = field(default_factory=dict)
     worst: list[tuple[float, int, int]] = field(default_factory=list)
+    clear_frames: int = 0
+    false_contacts: int = 0
 
 
 def _episode(
@@ -91,6 +99,14 @@ def _episode(
             acc.early += 1
             acc.leads_ms.append((frames[onset].t_s - frames[flagged[0]].t_s) * 1e3)
     return pred
+
+
+def _clear(acc: _Acc, frames: list[TactileFrame], est: Estimator) -> None:
+    """No-contact frames: count those the estimator reports as contact."""
+    est.reset()
+    for f in frames:
+        acc.clear_frames += 1
+        acc.false_contacts += bool(est.estimate(f).contact.contact)
 
 
 def _stats(values: list[float]) -> dict[str, float | None]:
@@ -134,12 +150,17 @@ def evaluate(
     keep: list[list[TactileFrame]] = []
     for i, case in enumerate(cases):
         fr = render_case(case)
+        clear = render_clear(case, CLEAR_FRAMES)
         if hard:
             from tacdex.perception.cnn.augment import harden_frames
 
+            # one look for the episode and its clear frames (appended last, so the
+            # episode's own frames get the draws they get alone)
             radius_px = case.sensor.marker_radius_mm / fr[0].mm_per_px
-            fr = harden_frames(fr, radius_px, np.random.default_rng([seed, i, 99]))
+            both = harden_frames(fr + clear, radius_px, np.random.default_rng([seed, i, 99]))
+            fr, clear = both[: len(fr)], both[len(fr) :]
         _episode(acc, fr, i, est)
+        _clear(acc, clear, est)
         if report is not None:
             keep.append(fr)
     conf = acc.confusion
@@ -170,6 +191,12 @@ def evaluate(
             "events": acc.events,
         },
         "latency_ms": {k: {"median": float(np.median(v))} for k, v in acc.latency.items()},
+        "no_contact": {
+            "frames": acc.clear_frames,
+            "false_contact_rate": None
+            if acc.clear_frames == 0
+            else acc.false_contacts / acc.clear_frames,
+        },
     }
     if report is not None:
         from tacdex.perception.report import write_report

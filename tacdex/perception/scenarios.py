@@ -1,8 +1,10 @@
 """Random held-out scenarios for the perception evaluation (seeded).
 
-:func:`sample_scenarios` draws object kinds and sizes, poses, press depths, slides,
+:func:`sample_cases` draws object kinds and sizes, poses, press depths, slides,
 twists, friction and image randomisation (noise, lighting, vignetting, marker size) from
-one seed; the same seed gives the same scenarios.
+one seed; the same seed gives the same scenarios. :func:`render_case` renders an
+episode; :func:`render_clear` the same sensor with the object held clear of the gel
+(frames without contact, for false contacts).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from tacdex.errors import ConfigError
 from tacdex.sim.config import ImageOptions, SensorConfig, gelslim3
 from tacdex.sim.frame import TactileFrame
 from tacdex.sim.scripted import ScriptedPress, render_scripted
+from tacdex.sim.sensor_model import GelSlimModel
 
 
 @dataclass(frozen=True)
@@ -92,3 +95,23 @@ def sample_cases(seed: int, n: int, frames: int = 30, approach_frames: int = 6) 
 def render_case(case: EvalCase) -> list[TactileFrame]:
     """Render one held-out episode with the simulator."""
     return render_scripted(case.scenario, case.sensor, case.options, seed=case.seed)
+
+
+def render_clear(case: EvalCase, frames: int = 4) -> list[TactileFrame]:
+    """``frames`` no-contact frames of the episode's sensor (same reference and image options).
+
+    The object is held above its first pose, its lowest point 1 mm clear of the
+    undeformed gel and 0.5 mm further each frame; the frames carry the simulator's (empty)
+    contact truth.
+    """
+    if not (isinstance(frames, int) and frames >= 0):
+        raise ConfigError("frames", frames, "an integer >= 0")
+    model = GelSlimModel(case.sensor, case.options, seed=case.seed)
+    sc = case.scenario
+    X_SO = sc.poses()[0].copy()
+    touching_z = sc.shape.lowest_offset(X_SO[:3, :3])  # origin height at first touch (m)
+    out = []
+    for k in range(frames):
+        X_SO[2, 3] = touching_z + 1e-3 + 0.5e-3 * k
+        out.append(model.render(sc.shape, X_SO, sc.friction, t_s=k / case.sensor.fps))
+    return out

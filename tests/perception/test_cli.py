@@ -8,6 +8,7 @@ import pytest
 from perc_helpers import box_edge_frame, run_cli
 
 from tacdex.errors import TacdexError
+from tacdex.perception.evaluation import CLEAR_FRAMES
 from tacdex.perception.io import write_image
 from tacdex.sim import ImageOptions, ScriptedPress, gelslim3, render_scripted
 
@@ -167,6 +168,8 @@ def test_eval_json(capsys, tmp_path):
     assert set(d["line_angle_err_deg"]) == {"median", "p95"}
     assert "fraction_detected_before_gross" in d["slip_lead_ms"]
     assert set(d["latency_ms"]) == {"markers", "contact", "slip"}
+    # each episode's sensor with the object held clear of the gel: no contact to report
+    assert d["no_contact"] == {"frames": 2 * CLEAR_FRAMES, "false_contact_rate": 0.0}
     assert (tmp_path / "r.png").stat().st_size > 1000
     assert d["slip_network"] == "frame"
     # the same set with the slip network that reads the markers: same frames and lines

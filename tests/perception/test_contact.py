@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 from perc_helpers import box_edge_frame, box_face_frame, draw_markers, grid_points, sphere_frame
 
+from tacdex.perception.cnn.augment import harden_frames
 from tacdex.perception.contact import ContactConfig, ContactDetector
 from tacdex.perception.evaluation import iou, line_errors
+from tacdex.perception.scenarios import render_clear, sample_cases
 from tacdex.sim import ImageOptions
 
 MM = 0.106
@@ -50,6 +52,23 @@ def test_no_contact_gives_none():
     est = ContactDetector().estimate(noisy(), noisy(), MM)
     assert not est.contact and est.type == "none" and est.line is None and est.ellipse is None
     assert est.to_json()["centroid_px"] is None
+
+
+def test_no_contact_under_strong_noise_and_vignetting():
+    # The camera's noise is the same in grey levels all over the image, so normalising the
+    # difference by the reference brightness amplifies it in the dark corners: the noise
+    # floor has to follow it there. Held-out eval sensors with the object held clear of
+    # the gel, under the --hard look (noise std 12, vignetting 0.5, JPEG 30, ...).
+    adaptive, uniform = ContactDetector(), ContactDetector(ContactConfig(adaptive_floor=False))
+    false_uniform = 0
+    for i, case in enumerate(sample_cases(3000, 6)):
+        clear = render_clear(case, 4)
+        assert not any(f.contact_mask.any() for f in clear)  # the simulator's truth
+        radius_px = case.sensor.marker_radius_mm / clear[0].mm_per_px
+        for f in harden_frames(clear, radius_px, np.random.default_rng([3000, i])):
+            assert not adaptive.estimate(f.rgb, f.rgb_ref, f.mm_per_px).contact
+            false_uniform += uniform.estimate(f.rgb, f.rgb_ref, f.mm_per_px).contact
+    assert false_uniform >= 3  # one floor for the whole image sees contacts in the corners
 
 
 def test_simulated_box_edge_matches_truth_and_moves_with_the_object():
@@ -129,7 +148,7 @@ def test_estimates_degrade_smoothly_with_noise():
 def _full_scale_difference(det: ContactDetector, rgb, ref, marker_mask) -> np.ndarray:
     """The difference image by its definition: normalised convolution at sigma and 3 sigma
     on the reduced grid, both blurs at that grid's full resolution."""
-    ref_s, gain, valid_ref = det._reference(ref)
+    ref_s, gain, valid_ref, _ = det._reference(ref)
     valid = det._valid(marker_mask, rgb) * valid_ref
     s = max(det.config.smooth_sigma_px, 0.5)
     fv = (det._reduce(rgb).astype(np.float32) - ref_s.astype(np.float32)) * valid[:, :, None]
