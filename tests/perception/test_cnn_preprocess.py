@@ -132,6 +132,29 @@ def test_augment_is_seeded_and_bounded(box_edge_slide):
         AugmentConfig(jpeg_quality_min=0)
 
 
+def test_clear_samples_are_the_sensor_without_contact(box_edge_slide):
+    from dataclasses import replace
+
+    from tacdex.perception.cnn.data import EpisodeSamples, ListEpisodes
+    from tacdex.sim import stack_frames
+
+    _, frames = box_edge_slide
+    src = ListEpisodes([stack_frames(frames)])
+    cfg = AugmentConfig()
+    pressed = EpisodeSamples(src, [0], "contact", 0, replace(cfg, clear_prob=0.0), 8)[0]
+    clear = EpisodeSamples(src, [0], "contact", 0, replace(cfg, clear_prob=1.0), 8)[0]
+    # the frames drawn from the pressing episode mostly show contact; the clear samples
+    # never do, and their difference from the reference is only the look's noise
+    assert pressed["present"].sum() >= 4 and clear["present"].sum() == 0
+    assert clear["have"].sum() == 0 and (clear["type"] == 0).all()
+    on = pressed["present"] > 0
+    signal = pressed["x"][on, :3].abs().amax(dim=(1, 2, 3))
+    noise = clear["x"][:, :3].abs().amax(dim=(1, 2, 3))
+    assert float(noise.median()) < 0.5 * float(signal.median())
+    with pytest.raises(ConfigError, match="clear_prob"):
+        AugmentConfig(clear_prob=1.5)
+
+
 def test_bad_images_raise_clear_errors():
     ref = np.zeros((64, 64, 3), np.uint8)
     with pytest.raises(InputError, match="non-finite"):

@@ -47,6 +47,12 @@ class AugmentConfig:
         zoom_max: largest relative zoom (marker pitch change), e.g. 0.08 = +-8 %.
         hide_prob, hide_fraction_max: probability that an episode has missing markers, and
             the largest fraction painted out of each frame (:func:`hide_markers`).
+        clear_prob: probability that a contact-model sample is a no-contact frame of the
+            episode's sensor: its reference imaged again through the episode's look (fresh
+            noise, its own missing markers), labelled as no contact. A rendered frame
+            without contact is that reference plus noise, so this shows the model the
+            sensor's own no-contact look under every randomisation, not only in the few
+            episodes that press beside the gel.
     """
 
     noise_std_max: float = 10.0
@@ -61,6 +67,7 @@ class AugmentConfig:
     zoom_max: float = 0.06
     hide_prob: float = 0.5
     hide_fraction_max: float = 0.25
+    clear_prob: float = 0.1
 
     def __post_init__(self) -> None:
         check_range("noise_std_max", self.noise_std_max, 0.0, 64.0)
@@ -75,6 +82,7 @@ class AugmentConfig:
             "marker_size_prob",
             "hide_prob",
             "hide_fraction_max",
+            "clear_prob",
         ):
             check_range(name, getattr(self, name), 0.0, 1.0)
         if not (isinstance(self.jpeg_quality_min, int) and 5 <= self.jpeg_quality_min <= 100):

@@ -7,7 +7,9 @@ process), :class:`ListEpisodes` holds them in memory (tests, small runs).
 :class:`EpisodeSamples` is a map-style torch Dataset over episode numbers; item ``i`` of
 epoch ``e`` is a batch of tensors from episode ``i`` with augmentation drawn from
 ``SeedSequence([seed, e, i])``, so results do not depend on the number of workers or ranks.
-Contact samples are ``frames_per_episode`` random frames; slip samples are the clips
+Contact samples are ``frames_per_episode`` random frames (each, with probability
+:attr:`~tacdex.perception.cnn.augment.AugmentConfig.clear_prob`, replaced by the episode's
+reference imaged again through its look: a no-contact sample); slip samples are the clips
 (:data:`~tacdex.perception.cnn.preprocess.CLIP` frames ending at) ``frames_per_episode``
 random frames. Labels come from the simulator's ground truth.
 """
@@ -183,6 +185,16 @@ def contact_targets(ep: dict[str, Any], t: int, size: int = CONTACT_SIZE) -> dic
     return {"present": np.float32(area_px > 0), "type": np.int64(ctype), "reg": reg, "have": have}
 
 
+def _no_contact_targets() -> dict[str, np.ndarray]:
+    """The targets of a frame without contact (as :func:`contact_targets` gives them)."""
+    return {
+        "present": np.float32(0.0),
+        "type": np.int64(0),
+        "reg": np.zeros(8, np.float32),
+        "have": np.zeros(8, np.float32),
+    }
+
+
 def rotate_targets(reg: np.ndarray, k: int) -> np.ndarray:
     """Regression targets of an image rotated by ``np.rot90(img, k)``."""
     out = reg.copy()
@@ -260,8 +272,15 @@ class EpisodeSamples(torch.utils.data.Dataset):
         if self.kind == "contact":
             xs, ys = [], []
             for t in ts:
-                x = pre.inputs(frame(int(t)))[0]
-                tgt = {k: ep[k][t].copy() for k in ("present", "type", "reg", "have")}
+                if aug is not None and rng.random() < self.augment.clear_prob:
+                    # the sensor without contact: its reference imaged again (see clear_prob)
+                    markers = aug.apply_markers(ep["markers_ref_px"], shape)
+                    img = aug.apply(ep["rgb_ref"], markers, radius, fill_kernel_max=5)
+                    x = pre.inputs(img)[0]
+                    tgt = _no_contact_targets()
+                else:
+                    x = pre.inputs(frame(int(t)))[0]
+                    tgt = {k: ep[k][t].copy() for k in ("present", "type", "reg", "have")}
                 if aug is not None:
                     tgt["reg"] = _zoom_targets(tgt["reg"], aug.zoom)
                     k = int(rng.integers(1, 4)) if rng.random() < self.rot_prob else 0
