@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +29,9 @@ from tacdex.control.contact_state import SLIP_NONE, SLIP_STICK, ContactEstimate,
 from tacdex.control.object_belief import BeliefConfig, ObjectBelief, visible_edges
 from tacdex.errors import ConfigError
 from tacdex.sim.frame import TactileFrame
+
+if TYPE_CHECKING:  # perception is imported when the tactile mode runs (it is heavy)
+    from tacdex.perception.estimator import OpenCVEstimator
 
 FEEDBACK_MODES: tuple[str, ...] = ("tactile", "none", "oracle")
 
@@ -47,6 +51,22 @@ def line_of(size_m: tuple[float, float, float], X_SO: np.ndarray, footprint_m) -
     if not edges:
         return (math.nan, math.nan, math.nan)
     return edge_line(edges[0][0])
+
+
+def palm_estimator() -> OpenCVEstimator:
+    """The OpenCV estimator the loop runs on each palm's frames.
+
+    Its contact region keeps one noise floor for the whole image
+    (``ContactConfig(adaptive_floor=False)``): the loop's controllers and belief were tuned
+    with it, and the adaptive floor (the estimators' default elsewhere) changes the palms'
+    contact regions and slip calls enough to cost the pivot: 0.97 -> 0.92 success over the
+    100 randomised trials, the misses boxes tipped past their goal (fifteenth session,
+    ``docs/measurements.md``). Retuning the loop for it is left to a later change.
+    """
+    from tacdex.perception.contact import ContactConfig
+    from tacdex.perception.estimator import OpenCVEstimator
+
+    return OpenCVEstimator(contact=ContactConfig(adaptive_floor=False))
 
 
 class TactileSensing:
@@ -81,9 +101,7 @@ class TactileSensing:
         self.counts: Counter[str] = Counter()
         self._estimators = []
         if mode == "tactile":
-            from tacdex.perception.estimator import OpenCVEstimator
-
-            self._estimators = [OpenCVEstimator() for _ in range(n_palms)]
+            self._estimators = [palm_estimator() for _ in range(n_palms)]
         self.last_perception: list[object | None] = [None] * n_palms
         #: stage -> accumulated wall time (s); :func:`execute` shares its stage clock here
         self.clock: dict[str, float] = {"estimate": 0.0, "belief": 0.0}
@@ -176,13 +194,12 @@ def calibrate_edge_bias(sensor_config, options, seed: int = 0) -> float:
     (:func:`~tacdex.control.object_belief.boundary_fit`); returns its mean outward offset.
     """
     from tacdex.control.object_belief import boundary_fit, region_points_m
-    from tacdex.perception.estimator import OpenCVEstimator
     from tacdex.sim.sensor_model import GelSlimModel
     from tacdex.sim.shapes import Box
 
     size = (0.06, 0.06, 0.03)
     model = GelSlimModel(sensor_config, options, seed=seed)
-    est = OpenCVEstimator()
+    est = palm_estimator()
     biases = []
     for yaw in (0.0, math.radians(7.0)):
         X = np.eye(4)

@@ -31,7 +31,9 @@ ESTIMATE_FIELDS: dict[str, tuple[np.dtype, tuple[int, ...], Any]] = {
 }
 #: Estimator families of :mod:`tacdex.perception` that processing can run.
 ESTIMATOR_FAMILIES: tuple[str, ...] = ("opencv", "cnn")
-#: ``contact_type`` codes.
+#: ``contact_type`` codes of a results file (schema version 1; the file's ``contact_types``
+#: attribute lists them). Not the estimators' order (:data:`tacdex.perception.contact
+#: .CONTACT_TYPES`): the codes stay as written.
 CONTACT_TYPES: tuple[str, ...] = ("none", "line", "patch", "point")
 
 

@@ -67,7 +67,7 @@ class AugmentConfig:
     zoom_max: float = 0.06
     hide_prob: float = 0.5
     hide_fraction_max: float = 0.25
-    clear_prob: float = 0.1
+    clear_prob: float = 0.0
 
     def __post_init__(self) -> None:
         check_range("noise_std_max", self.noise_std_max, 0.0, 64.0)

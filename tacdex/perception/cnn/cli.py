@@ -58,6 +58,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=_positive, default=1, help="torch CPU threads per process")
     p.add_argument("--max-episodes", type=_nonnegative, default=0, help="use at most N episodes")
     p.add_argument("--no-augment", action="store_true", help="train on the images as rendered")
+    p.add_argument(
+        "--clear-prob",
+        type=float,
+        default=0.0,
+        help="contact: share of samples that are the sensor without contact, its reference "
+        "imaged again (AugmentConfig.clear_prob; default 0)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar or epoch lines")
     p.add_argument("--json", action="store_true", help="print the training report as JSON")
     p.set_defaults(func=run_train)
@@ -81,7 +88,7 @@ def run_train(args: argparse.Namespace) -> int:
         lr=args.lr,
         patience=args.patience,
         threads=args.threads,
-        augment=None if args.no_augment else AugmentConfig(),
+        augment=None if args.no_augment else AugmentConfig(clear_prob=args.clear_prob),
         max_episodes=args.max_episodes,
     )
     out = Path(args.out or f"{args.kind}.pt")

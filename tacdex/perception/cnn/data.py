@@ -272,7 +272,8 @@ class EpisodeSamples(torch.utils.data.Dataset):
         if self.kind == "contact":
             xs, ys = [], []
             for t in ts:
-                if aug is not None and rng.random() < self.augment.clear_prob:
+                clear = self.augment.clear_prob if aug is not None else 0.0
+                if clear > 0 and rng.random() < clear:  # no draw when off: same samples
                     # the sensor without contact: its reference imaged again (see clear_prob)
                     markers = aug.apply_markers(ep["markers_ref_px"], shape)
                     img = aug.apply(ep["rgb_ref"], markers, radius, fill_kernel_max=5)

@@ -25,8 +25,8 @@ from tacdex.perception.cnn.preprocess import (
     SLIP_CHANNELS,
     SLIP_SIZE,
 )
+from tacdex.perception.contact import CONTACT_TYPES  # the type outputs, in this order
 
-CONTACT_TYPES: tuple[str, ...] = ("none", "point", "line", "patch")
 #: regressed values of the contact model, in output order
 REGRESSION_FIELDS: tuple[str, ...] = (
     "sin2",
