@@ -95,6 +95,7 @@ def _collect_seed(
     """One seed's features, states, contact numbers (from 0) and its number of contacts;
     with ``markers`` also the true slipping shares, the frames' marker rows (joined) and
     their counts."""
+    from tacdex.perception.contact import ContactConfig
     from tacdex.perception.estimator import OpenCVEstimator
     from tacdex.perception.scenarios import render_case, sample_cases
     from tacdex.perception.slip import SlipConfig
@@ -106,7 +107,12 @@ def _collect_seed(
     rows: list[np.ndarray] = []
     offset = 0
     for case in sample_cases(seed, n, frames, approach_frames):
-        est = OpenCVEstimator(slip=SlipConfig(method="rules"))  # no shipped model needed
+        # no shipped model needed; the shipped networks were fitted on contact regions with
+        # one noise floor for the whole image, so that this command reproduces them (the
+        # estimators' default adaptive floor moves their inputs a little: see the README)
+        est = OpenCVEstimator(
+            contact=ContactConfig(adaptive_floor=False), slip=SlipConfig(method="rules")
+        )
         rec = _Recorder(markers)
         est.slip.use_filter(rec)
         est.reset()
