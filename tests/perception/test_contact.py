@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from perc_helpers import box_edge_frame, box_face_frame, draw_markers, grid_points, sphere_frame
 
+from tacdex.errors import ConfigError
 from tacdex.perception.cnn.augment import harden_frames
 from tacdex.perception.contact import ContactConfig, ContactDetector
 from tacdex.perception.evaluation import iou, line_errors
@@ -69,6 +70,8 @@ def test_no_contact_under_strong_noise_and_vignetting():
             assert not adaptive.estimate(f.rgb, f.rgb_ref, f.mm_per_px).contact
             false_uniform += uniform.estimate(f.rgb, f.rgb_ref, f.mm_per_px).contact
     assert false_uniform >= 3  # one floor for the whole image sees contacts in the corners
+    with pytest.raises(ConfigError, match="frames"):
+        render_clear(case, -1)
 
 
 def test_simulated_box_edge_matches_truth_and_moves_with_the_object():
