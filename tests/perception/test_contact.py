@@ -13,7 +13,7 @@ from tacdex.errors import ConfigError
 from tacdex.perception.cnn.augment import harden_frames
 from tacdex.perception.contact import ContactConfig, ContactDetector
 from tacdex.perception.evaluation import iou, line_errors
-from tacdex.perception.scenarios import render_clear, sample_cases
+from tacdex.perception.scenarios import render_case, render_clear, sample_cases
 from tacdex.sim import ImageOptions
 
 MM = 0.106
@@ -72,6 +72,24 @@ def test_no_contact_under_strong_noise_and_vignetting():
     assert false_uniform >= 3  # one floor for the whole image sees contacts in the corners
     with pytest.raises(ConfigError, match="frames"):
         render_clear(case, -1)
+
+
+def test_clear_frames_are_the_episode_sensor_without_contact():
+    case = sample_cases(3001, 1)[0]
+    first = render_case(case)[0]
+    clear = render_clear(case, 3)
+    again = render_clear(case, 3)
+    for f, g in zip(clear, again, strict=True):  # deterministic, byte for byte
+        assert np.array_equal(f.rgb, g.rgb)
+    for f in clear:
+        assert np.array_equal(f.rgb_ref, first.rgb_ref)  # the same sensor
+        assert not f.contact_mask.any() and f.normal_force_n == 0.0
+        assert int(f.slip_state) == 0 and np.all(f.depth_mm == 0)
+        # only the camera's noise tells the frame from the reference: two independent
+        # N(0, s^2) draws differ by |N(0, 2 s^2)|, whose mean is 2 s / sqrt(pi)
+        d = np.abs(f.rgb.astype(np.int16) - f.rgb_ref.astype(np.int16))
+        expected = 2 * case.options.noise_std / math.sqrt(math.pi)
+        assert abs(d.mean() / expected - 1) < 0.05
 
 
 def test_simulated_box_edge_matches_truth_and_moves_with_the_object():
