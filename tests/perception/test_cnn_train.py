@@ -122,6 +122,11 @@ def test_train_cli(tiny_dataset, tmp_path, capsys):
     assert printed["kind"] == "slip" and printed["epochs_run"] == 1 and out.is_file()
     with pytest.raises(SystemExit):
         parser.parse_args(["train", "slip", "--data", "x", "--epochs", "0"])
+    for extra, name in ((["--clear-prob", "1.5"], "clear_prob"), (["--no-augment"], "--clear")):
+        a = ["train", "contact", "--data", str(tiny_dataset), "--clear-prob", "0.2"]
+        bad = parser.parse_args(a + extra)
+        with pytest.raises(ConfigError, match=name):
+            bad.func(bad)
 
 
 def test_bad_training_input(tmp_path):

@@ -72,13 +72,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``tacdex train``."""
-    from tacdex.errors import InputError
+    from tacdex.errors import ConfigError, InputError
     from tacdex.perception.cnn.augment import AugmentConfig
     from tacdex.perception.cnn.train import TrainConfig, report_paths, train_model
 
     data = Path(args.data)
     if not data.is_dir():
         raise InputError(f"--data must be a dataset folder, got {data}")
+    if args.no_augment and args.clear_prob != 0:
+        raise ConfigError("--clear-prob", args.clear_prob, "0 with --no-augment")
     config = TrainConfig(
         kind=args.kind,
         epochs=args.epochs,
