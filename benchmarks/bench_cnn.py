@@ -5,7 +5,7 @@
 Renders ``n`` held-out episodes (:func:`tacdex.perception.scenarios.sample_cases`, the
 ``tacdex eval`` scenarios), runs both estimator families on every frame (images, reference
 and scale only), once as rendered and once under the ``--hard`` corruption
-(:func:`tacdex.perception.cnn.augment.harden_frames`: strong noise, uneven light, blur,
+(:func:`tacdex.perception.cnn.augment.harden_episode`: strong noise, uneven light, blur,
 JPEG, 15 % of the markers painted out in every frame), and prints one JSON object: line
 angle / offset errors, slip accuracy, the fraction of gross-slip events flagged as partial
 slip first, per-frame latency at batch 1 on one thread (wall and CPU time of the calling
@@ -35,10 +35,10 @@ import time
 import numpy as np
 import torch
 
-from tacdex.perception.cnn.augment import harden_frames
+from tacdex.perception.cnn.augment import harden_episode
 from tacdex.perception.cnn.estimator import CNNEstimator
 from tacdex.perception.estimator import OpenCVEstimator
-from tacdex.perception.evaluation import CLEAR_FRAMES, line_errors
+from tacdex.perception.evaluation import CLEAR_FRAMES, false_contacts, line_errors
 from tacdex.perception.scenarios import render_case, render_clear, sample_cases
 from tacdex.perception.slip import SlipConfig
 from tacdex.sim.frame import SlipState, TactileFrame
@@ -105,13 +105,8 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> tuple[dict[str, object
 
 def false_contact_rate(estimator, clear: list[list[TactileFrame]]) -> float | None:
     """Fraction of no-contact frames (one sequence per sensor) reported as contact."""
-    hits = frames = 0
-    for seq in clear:
-        estimator.reset()
-        for f in seq:
-            hits += bool(estimator.estimate(f).contact.contact)
-            frames += 1
-    return hits / frames if frames else None
+    frames = sum(map(len, clear))
+    return sum(false_contacts(estimator, seq) for seq in clear) / frames if frames else None
 
 
 def common_frames(a: np.ndarray, b: np.ndarray) -> dict[str, object]:
@@ -190,11 +185,11 @@ def main(argv: list[str] | None = None) -> int:
     for i, (c, frames) in enumerate(zip(cases, normal, strict=True)):
         radius_px = c.sensor.marker_radius_mm / frames[0].mm_per_px
         # one look for the episode and its clear frames, as tacdex eval --hard draws it
-        both = harden_frames(
-            frames + clear["normal"][i], radius_px, np.random.default_rng([args.seed, i, 99])
+        h, hc = harden_episode(
+            frames, clear["normal"][i], radius_px, np.random.default_rng([args.seed, i, 99])
         )
-        hard.append(both[: len(frames)])
-        clear["hard"].append(both[len(frames) :])
+        hard.append(h)
+        clear["hard"].append(hc)
     out: dict[str, object] = {
         "seed": args.seed,
         "episodes": args.n,

@@ -327,11 +327,9 @@ class ContactDetector:
         # marker residue must not move the threshold)
         peak = quantile(above, 0.9) if above.size >= 10 else floor
         thresh = max(floor, cfg.relative * peak)
-        if noise is None:
-            raw = cv2.threshold(diff, thresh, 1, cv2.THRESH_BINARY)[1].astype(np.uint8)
-        else:
-            np.maximum(floor_map, cfg.relative * peak, out=floor_map)
-            raw = np.greater(diff, floor_map).view(np.uint8)
+        # compared in float32, as cv2.threshold compares a float32 image
+        limit = np.maximum(floor_map, np.float32(cfg.relative * peak))
+        raw = np.greater(diff, limit).view(np.uint8)
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
         raw = cv2.morphologyEx(raw, cv2.MORPH_OPEN, kernel)
         # 16-bit labels (a W x H binary image holds at most W H / 4 8-connected blobs)

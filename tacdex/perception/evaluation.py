@@ -101,12 +101,10 @@ def _episode(
     return pred
 
 
-def _clear(acc: _Acc, frames: list[TactileFrame], est: Estimator) -> None:
-    """No-contact frames: count those the estimator reports as contact."""
+def false_contacts(est: Estimator, frames: list[TactileFrame]) -> int:
+    """How many of ``frames`` (no contact, one sequence) ``est`` reports as contact."""
     est.reset()
-    for f in frames:
-        acc.clear_frames += 1
-        acc.false_contacts += bool(est.estimate(f).contact.contact)
+    return sum(bool(est.estimate(f).contact.contact) for f in frames)
 
 
 def _stats(values: list[float]) -> dict[str, float | None]:
@@ -152,15 +150,13 @@ def evaluate(
         fr = render_case(case)
         clear = render_clear(case, CLEAR_FRAMES)
         if hard:
-            from tacdex.perception.cnn.augment import harden_frames
+            from tacdex.perception.cnn.augment import harden_episode
 
-            # one look for the episode and its clear frames (appended last, so the
-            # episode's own frames get the draws they get alone)
             radius_px = case.sensor.marker_radius_mm / fr[0].mm_per_px
-            both = harden_frames(fr + clear, radius_px, np.random.default_rng([seed, i, 99]))
-            fr, clear = both[: len(fr)], both[len(fr) :]
+            fr, clear = harden_episode(fr, clear, radius_px, np.random.default_rng([seed, i, 99]))
         _episode(acc, fr, i, est)
-        _clear(acc, clear, est)
+        acc.clear_frames += len(clear)
+        acc.false_contacts += false_contacts(est, clear)
         if report is not None:
             keep.append(fr)
     conf = acc.confusion

@@ -271,3 +271,16 @@ def harden_frames(frames: list, marker_radius_px: float, rng: np.random.Generato
         img = hide_markers(aug.apply(f.rgb), f.markers_px, 0.15, marker_radius_px, rng)
         out.append(dataclasses.replace(f, rgb=img, rgb_ref=ref))
     return out
+
+
+def harden_episode(
+    frames: list, clear: list, marker_radius_px: float, rng: np.random.Generator
+) -> tuple[list, list]:
+    """:func:`harden_frames` over an episode and its no-contact frames with one look.
+
+    The ``clear`` frames (the same sensor, no contact) come after the episode's in the
+    draws, so the episode's own frames get exactly what :func:`harden_frames` gives them
+    alone. Returns (hardened episode, hardened clear frames).
+    """
+    both = harden_frames(list(frames) + list(clear), marker_radius_px, rng)
+    return both[: len(frames)], both[len(frames) :]
