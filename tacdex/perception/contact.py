@@ -23,7 +23,7 @@ from tacdex.errors import ConfigError
 from tacdex.perception.io import reference_key, validate_mm_per_px, validate_pair
 from tacdex.perception.line_fit import ridge_offset, wrap_line_angle
 from tacdex.perception.markers import MarkerDetectorConfig, blob_stats, detect_markers_with_mask
-from tacdex.perception.order_stats import quantile
+from tacdex.perception.order_stats import noise_floor, quantile
 
 CONTACT_TYPES: tuple[str, ...] = ("none", "point", "line", "patch")
 _SUM_CHANNELS = np.ones((1, 3), np.float32)
@@ -312,10 +312,7 @@ class ContactDetector:
         sub = diff[::3, ::3]
         if noise is not None:
             sub = sub / noise[::3, ::3]
-        sub = sub.ravel()
-        med = quantile(sub, 0.5)
-        mad = quantile(np.abs(sub - med), 0.5)
-        z_floor = med + cfg.threshold_sigmas * 1.4826 * mad
+        z_floor = noise_floor(sub.ravel(), cfg.threshold_sigmas)
         floor = max(cfg.min_threshold, z_floor)
         if noise is None:
             floor_map: float | np.ndarray = floor

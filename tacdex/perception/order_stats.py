@@ -26,6 +26,15 @@ def quantile(values: np.ndarray, q: float, empty: float = 0.0) -> float:
     return float(lo + (pos - k) * (hi - lo))
 
 
+def noise_floor(values: np.ndarray, sigmas: float) -> float:
+    """``sigmas`` robust standard deviations above the median of a 1-D array of noise
+    samples: median + sigmas x 1.4826 x the median absolute deviation (the MAD's scale to a
+    Gaussian's standard deviation); 0 for an empty array."""
+    med = quantile(values, 0.5)
+    mad = quantile(np.abs(values - med), 0.5)
+    return med + sigmas * 1.4826 * mad
+
+
 def median(values: np.ndarray) -> float:
     """``float(np.median(values))`` of a 1-D array, bit for bit: the middle order statistic,
     or the mean of the two middle ones in the array's float type (in float64 for integers);

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -11,6 +12,8 @@ from tacdex.errors import ConfigError
 from tacdex.perception.cnn.refine import LineRefiner, RefineConfig
 from tacdex.perception.contact import LineEstimate
 from tacdex.perception.evaluation import line_errors
+from tacdex.perception.scenarios import render_clear, sample_cases
+from tacdex.sim import ImageOptions
 
 
 def test_refiner_recovers_the_true_line(box_edge_slide):
@@ -50,3 +53,25 @@ def test_refiner_does_not_confirm_a_line_the_image_does_not_show(box_edge_slide)
     assert LineRefiner().refine(f.rgb, f.rgb_ref, f.mm_per_px, crossing, 1.5e-3) is None
     with pytest.raises(ConfigError, match="iterations"):
         RefineConfig(iterations=0)
+
+
+def test_refiner_confirms_no_line_in_the_noise_of_dark_borders():
+    # Normalising by the reference brightness multiplies the camera's noise (even in grey
+    # levels) where the gel is dark: the strip's floor has to follow it there. Held-out
+    # sensors with the object clear of the gel, strong noise and vignetting; line guesses
+    # along the four borders, where the vignetting darkens the gel most.
+    opts = ImageOptions(noise_std=8.0, vignetting=0.6)
+    adaptive, uniform = LineRefiner(), LineRefiner(RefineConfig(adaptive_floor=False))
+    false_uniform = 0
+    for case in sample_cases(3000, 6):
+        for f in render_clear(dataclasses.replace(case, options=opts), 4):
+            h, w = f.rgb.shape[:2]
+            m = f.mm_per_px * 1e-3
+            borders = [(0.0, -0.42 * h * m), (0.0, 0.42 * h * m)]
+            borders += [(-math.pi / 2, -0.42 * w * m), (-math.pi / 2, 0.42 * w * m)]
+            for angle, offset in borders:
+                guess = LineEstimate(angle, offset, 0.03, math.radians(1.0), 0.2e-3)
+                assert adaptive.refine(f.rgb, f.rgb_ref, f.mm_per_px, guess, 1.5e-3) is None
+                got = uniform.refine(f.rgb, f.rgb_ref, f.mm_per_px, guess, 1.5e-3)
+                false_uniform += got is not None
+    assert false_uniform >= 3  # one floor for the whole strip confirms lines of noise

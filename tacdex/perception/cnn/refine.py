@@ -29,7 +29,7 @@ from tacdex.errors import ConfigError
 from tacdex.perception.contact import LineEstimate
 from tacdex.perception.io import reference_key
 from tacdex.perception.line_fit import ridge_offset, wrap_line_angle
-from tacdex.perception.order_stats import quantile
+from tacdex.perception.order_stats import noise_floor, quantile
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,10 @@ class RefineConfig:
         min_pixels: fewest above-threshold band pixels (half resolution) for a refit.
         smooth_sigma_px: smoothing across the line (half-resolution px).
         along_sigma_px: smoothing along the line (half-resolution px).
+        adaptive_floor: scale the noise floor with the strip's local noise level (the
+            brightness normalisation amplifies the camera's noise where the gel is dark;
+            as :attr:`tacdex.perception.contact.ContactConfig.adaptive_floor`); False: one
+            floor for the whole strip.
     """
 
     min_band_mm: float = 1.0
@@ -57,6 +61,7 @@ class RefineConfig:
     min_pixels: int = 12
     smooth_sigma_px: float = 0.7
     along_sigma_px: float = 4.0
+    adaptive_floor: bool = True
 
     def __post_init__(self) -> None:
         if not (0 < self.min_band_mm <= self.max_band_mm):
@@ -79,6 +84,7 @@ class RefineConfig:
                 raise ConfigError(name, v, "in [0.3, 10] px")
 
 
+_MIN_FLOOR = 6.0  # lowest noise floor (relative colour difference, 0-1 scale x 255)
 _KERNEL5 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
 _SUM_CHANNELS = np.ones((1, 3), np.float32)
 
@@ -91,6 +97,7 @@ class LineRefiner:
         self._ref_key: tuple | None = None
         self._ref_half = np.zeros((0, 0, 3), np.uint8)
         self._gain = np.zeros((0, 0), np.float32)
+        self._gain_median = 1.0
 
     def _reference(self, rgb_ref: np.ndarray, ref_half: np.ndarray | None) -> None:
         if ref_half is not None and ref_half is not rgb_ref and ref_half is self._ref_half:
@@ -102,6 +109,7 @@ class LineRefiner:
         bright = cv2.GaussianBlur(half.astype(np.float32).mean(axis=2), (0, 0), 4.0)
         self._ref_half = half
         self._gain = (255.0 / np.maximum(bright, 8.0)).astype(np.float32)
+        self._gain_median = float(np.median(self._gain))
         self._ref_key = key
 
     def refine(
@@ -185,30 +193,31 @@ class LineRefiner:
         signed = cv2.GaussianBlur(fv, (0, 0), sigmaX=cfg.along_sigma_px, sigmaY=cfg.smooth_sigma_px)
         diff = cv2.transform(np.abs(signed), _SUM_CHANNELS)
         diff[~inside] = 0.0
-        # noise level: the strip's outer rows (beyond the band), where the CNN saw no contact
+        # noise level: the strip's outer rows (beyond the band), where the CNN saw no contact;
+        # with the adaptive floor measured on the difference over the relative gain (the
+        # camera's noise, even in grey levels, times the brightness normalisation), so the
+        # floor stands as many noise units above the noise at every pixel
+        z = cv2.divide(diff, gain, scale=self._gain_median) if cfg.adaptive_floor else diff
         k_out = max(0, int((n_rows - 1) / 2 - (band_px + 0.5 * margin_px) / step))
-        outer = np.concatenate(
-            [diff[:k_out:2, ::2].ravel(), diff[n_rows - k_out :: 2, ::2].ravel()]
-        )
+        outer = np.concatenate([z[:k_out:2, ::2].ravel(), z[n_rows - k_out :: 2, ::2].ravel()])
         outer = outer[outer > 0]
-        floor = 6.0
-        if outer.size >= 8:
-            med = quantile(outer, 0.5)
-            floor = max(floor, med + 6.0 * 1.4826 * quantile(np.abs(outer - med), 0.5))
+        z_floor = noise_floor(outer, 6.0) if outer.size >= 8 else 0.0
+        if cfg.adaptive_floor:  # above the floor, and never under the lowest one
+            live = (z > z_floor) & (diff > _MIN_FLOOR)
+        else:
+            live = diff > max(_MIN_FLOOR, z_floor)
         # fit in centred coordinates (px from the image centre), as the OpenCV detector
         x -= cx0
         y -= cy0
         a, off_px = a0, off0
         for it in range(cfg.iterations):
             ca, sa = math.cos(a), math.sin(a)
-            band = np.abs(-sa * x + ca * y - off_px) < band_px
-            vals = diff[band]
-            above = vals[vals > floor]
+            band = (np.abs(-sa * x + ca * y - off_px) < band_px) & live
+            above = diff[band]
             if above.size < cfg.min_pixels:
                 return None
-            thresh = max(floor, cfg.relative * quantile(above, 0.9))
             # flat indices and take: a boolean mask of the 3-channel strip is ~5x slower
-            sel = np.flatnonzero(band & (diff > thresh))
+            sel = np.flatnonzero(band & (diff > cfg.relative * quantile(above, 0.9)))
             px, py = x.take(sel), y.take(sel)
             n = len(px)
             if n < cfg.min_pixels:
