@@ -45,18 +45,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def quiet_import_pybullet() -> None:
-    """Import pybullet with its C-level stdout banner sent to stderr.
+    """Import pybullet without its C-level banner.
 
-    pybullet prints its build time on stdout at import, which would corrupt the JSON that
-    commands print there; importing it once here, with stdout's descriptor pointed at
-    stderr, keeps stdout clean for every later import.
+    pybullet prints its build time at import (on stderr in today's wheels, on stdout in
+    some builds, where it would corrupt the JSON that commands print there); importing it
+    once here, with both descriptors pointed at the null device, keeps every command's
+    output and error messages clean for every later import. An import error still raises.
     """
     if "pybullet" in sys.modules:
         return
     sys.stdout.flush()
-    saved = os.dup(1)
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    null = os.open(os.devnull, os.O_WRONLY)
     try:
-        os.dup2(2, 1)
+        os.dup2(null, 1)
+        os.dup2(null, 2)
         import pybullet  # noqa: F401
 
         libc = ctypes.CDLL(None)
@@ -64,8 +68,10 @@ def quiet_import_pybullet() -> None:
     except OSError:  # pragma: no cover - no libc to flush (non-POSIX)
         pass
     finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, null):
+            os.close(fd)
 
 
 def dispatch(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:

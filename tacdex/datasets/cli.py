@@ -9,7 +9,7 @@ import sys
 import time
 from typing import Any
 
-from tacdex.errors import ConfigError
+from tacdex.errors import ConfigError, InputError
 
 
 def _int(text: str) -> int:
@@ -105,6 +105,8 @@ def cmd_process(args: argparse.Namespace) -> int:
 
     family = EstimatorFamily(args.estimator)
     source = Path(args.source)
+    if not source.exists():
+        raise InputError(f"SOURCE not found: {source} (a dataset folder, image folder or video)")
     if source.is_dir() and (source / MANIFEST_FILE).is_file():
         if args.reference is not None:
             raise ConfigError("--reference", args.reference, "only for image folders or videos")

@@ -84,7 +84,12 @@ class Calibration:
             )
         except FileNotFoundError:
             raise InputError(f"calibration file not found: {p}") from None
-        except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
+        except KeyError as exc:
+            raise InputError(
+                f"cannot read calibration file {p}: no {exc} field (not written by "
+                "tacdex calibrate --out?)"
+            ) from None
+        except (OSError, ValueError, TypeError, IndexError) as exc:
             raise InputError(f"cannot read calibration file {p}: {exc}") from None
         if h.shape != (3, 3) or not np.all(np.isfinite(h)):
             raise InputError(f"calibration file {p}: homography must be a finite 3 x 3 matrix")

@@ -170,3 +170,13 @@ def test_unknown_estimator_family_is_named():
 
     with pytest.raises(ConfigError, match="estimator"):
         EstimatorFamily("sift")
+
+
+def test_process_cli_names_a_missing_source(tmp_path, capsys):
+    from tacdex.cli import main
+
+    missing = tmp_path / "nothing-here"
+    assert main(["dataset", "process", str(missing), "--out", str(tmp_path / "r.h5")]) == 2
+    err = capsys.readouterr().err
+    assert f"SOURCE not found: {missing}" in err
+    assert not (tmp_path / "r.h5").exists()

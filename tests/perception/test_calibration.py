@@ -63,3 +63,6 @@ def test_errors(tmp_path, sim_ref):
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(InputError, match="cannot read calibration"):
         Calibration.load(tmp_path / "bad.json")
+    (tmp_path / "other.json").write_text('{"a": 1}')  # JSON, but not a calibration
+    with pytest.raises(InputError, match="no 'homography' field"):
+        Calibration.load(tmp_path / "other.json")

@@ -182,3 +182,19 @@ def test_eval_json(capsys, tmp_path):
     assert m["line_angle_err_deg"] == d["line_angle_err_deg"]
     with pytest.raises(TacdexError, match="slip-network"):
         run_cli(["eval", "--estimator", "cnn", "--slip-network", "markers"], capsys)
+
+
+def test_an_error_is_one_line_naming_the_problem(tmp_path):
+    # a fresh interpreter, as a user runs it: pybullet's import banner must not precede the
+    # message (nor reach stdout, where JSON goes)
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "tacdex.cli", "estimate", str(tmp_path / "a.png")]
+    cmd += ["--reference", str(tmp_path / "missing.png"), "--json"]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    assert run.returncode == 2
+    assert run.stdout == ""
+    assert run.stderr.splitlines() == [
+        f"tacdex estimate: error: image file not found: {tmp_path / 'missing.png'}"
+    ]
