@@ -16,10 +16,11 @@ from tacdex.perception.scenarios import render_clear, sample_cases
 from tacdex.sim import ImageOptions
 
 
-def test_refiner_recovers_the_true_line(box_edge_slide):
+@pytest.mark.parametrize("pool", [1, 2])
+def test_refiner_recovers_the_true_line(box_edge_slide, pool):
     _, frames = box_edge_slide
     rng = np.random.default_rng(11)
-    refiner = LineRefiner()
+    refiner = LineRefiner(RefineConfig(along_pool=pool))
     before, after = [], []
     for f in frames[5::5]:
         t = f.contact_line
@@ -53,6 +54,8 @@ def test_refiner_does_not_confirm_a_line_the_image_does_not_show(box_edge_slide)
     assert LineRefiner().refine(f.rgb, f.rgb_ref, f.mm_per_px, crossing, 1.5e-3) is None
     with pytest.raises(ConfigError, match="iterations"):
         RefineConfig(iterations=0)
+    with pytest.raises(ConfigError, match="along_pool"):
+        RefineConfig(along_pool=0)
 
 
 def test_refiner_confirms_no_line_in_the_noise_of_dark_borders():

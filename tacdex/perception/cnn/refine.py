@@ -4,12 +4,13 @@ The contact CNN sees an 80 x 80 canvas (about 5.3 image px per cell on a GelSlim
 its line is good to a degree or so. :class:`LineRefiner` sharpens it on the image itself,
 guided by the CNN, at a small fixed cost: it resamples only a *strip* around the CNN line
 (``cv2.warpAffine`` of the half-resolution image and reference into line coordinates: rows
-across the line, columns along it), removes the dark markers there (a grey-level black-hat
-finds them in either image; the colour difference is averaged over the other pixels, a
-normalised convolution), normalises it by the reference brightness, and refits the line to
-the strip pixels within a band around the CNN line (its width from the CNN's contact width
-and offset uncertainty), smoothed mostly along the line, thresholded relative to the
-band's own signal over the noise of the strip's outer rows: the principal axis of the
+across the line, columns along it), removes the dark markers there (a grey-level closing of
+either image, with a kernel longer along the line than across it), takes their colour
+difference normalised by the reference brightness, averages its columns in pairs, and
+refits the line to the strip pixels within a band around the CNN line (its width from the
+CNN's contact width and offset uncertainty), smoothed mostly along the line, thresholded
+relative to the band's own signal over the noise of the strip's outer rows (a floor that
+follows the noise, as the OpenCV contact region's): the principal axis of the
 signal-weighted pixels gives the angle, and the ridge between the
 edge's two flanks (:func:`tacdex.perception.line_fit.ridge_offset`) gives the offset.
 Noise, light changes or marker residue outside the band cannot pull the fit. When the band
@@ -46,6 +47,9 @@ class RefineConfig:
         min_pixels: fewest above-threshold band pixels (half resolution) for a refit.
         smooth_sigma_px: smoothing across the line (half-resolution px).
         along_sigma_px: smoothing along the line (half-resolution px).
+        along_pool: after the markers are removed, average the strip's columns (along
+            the line) in groups of ``along_pool`` half-resolution px: the smoothing along
+            the line leaves little to sample finer, and the fit's cost falls in proportion.
         adaptive_floor: scale the noise floor with the strip's local noise level (the
             brightness normalisation amplifies the camera's noise where the gel is dark;
             as :attr:`tacdex.perception.contact.ContactConfig.adaptive_floor`); False: one
@@ -61,6 +65,7 @@ class RefineConfig:
     min_pixels: int = 12
     smooth_sigma_px: float = 0.7
     along_sigma_px: float = 4.0
+    along_pool: int = 2
     adaptive_floor: bool = True
 
     def __post_init__(self) -> None:
@@ -78,6 +83,8 @@ class RefineConfig:
             raise ConfigError("max_turn_deg", self.max_turn_deg, "in (0, 90] deg")
         if not (isinstance(self.min_pixels, int) and self.min_pixels >= 3):
             raise ConfigError("min_pixels", self.min_pixels, "an integer >= 3")
+        if not (isinstance(self.along_pool, int) and 1 <= self.along_pool <= 4):
+            raise ConfigError("along_pool", self.along_pool, "an integer in [1, 4]")
         for name in ("smooth_sigma_px", "along_sigma_px"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.3 <= v <= 10):
@@ -85,7 +92,8 @@ class RefineConfig:
 
 
 _MIN_FLOOR = 6.0  # lowest noise floor (relative colour difference, 0-1 scale x 255)
-_KERNEL5 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+# closing kernel of the strip: 9 px along the line (columns) by 5 across (rows)
+_CLOSE_KERNEL = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 5))
 _SUM_CHANNELS = np.ones((1, 3), np.float32)
 
 
@@ -160,6 +168,8 @@ class LineRefiner:
             s_mid, s_half = 0.0, math.hypot(W, H) / 2
         n_cols = max(4, math.ceil(2 * s_half / step) + 1)
         n_rows = max(4, math.ceil(2 * (band_px + margin_px) / step) + 1)
+        pool = cfg.along_pool
+        n_cols += -n_cols % pool  # whole groups of columns
         s0 = s_mid - 0.5 * (n_cols - 1) * step
         t0 = -0.5 * (n_rows - 1) * step
         # full px of strip pixel (j, i): foot + (s0 + j step) d + (t0 + i step) n
@@ -179,18 +189,28 @@ class LineRefiner:
             self._ref_half, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE
         )
         gain = cv2.warpAffine(self._gain, M, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
-        jj = step * np.arange(n_cols, dtype=np.float32)[None, :]
+        # markers removed by a grey-level closing (dark dots smaller than the kernel); the
+        # kernel is longer along the line, where the contact's shading is long and a marker,
+        # its rim and the gel's dimple around it are short
+        a_c = cv2.morphologyEx(a_img, cv2.MORPH_CLOSE, _CLOSE_KERNEL)
+        b_c = cv2.morphologyEx(b_img, cv2.MORPH_CLOSE, _CLOSE_KERNEL)
+        fv = cv2.subtract(a_c, b_c, dtype=cv2.CV_32F)
+        cv2.multiply(fv, cv2.merge((gain, gain, gain)), dst=fv)
+        if pool > 1:  # average groups of columns: the smoothing along the line leaves
+            # little to sample finer, and every later step's cost falls in proportion
+            pooled = (n_cols // pool, n_rows)
+            fv = cv2.resize(fv, pooled, interpolation=cv2.INTER_AREA)
+            gain = cv2.resize(gain, pooled, interpolation=cv2.INTER_AREA)
+        # full-resolution px of each (pooled) strip pixel's centre
+        jj = (step * pool) * np.arange(n_cols // pool, dtype=np.float32)[None, :]
+        jj += np.float32(step * (pool - 1) / 2)
         ii = step * np.arange(n_rows, dtype=np.float32)[:, None]
         x = (ox + jj * ca) - ii * sa
         y = (oy + jj * sa) + ii * ca
         inside = (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1)
-        # markers removed by a grey-level closing (dark dots smaller than the kernel)
-        a_c = cv2.morphologyEx(a_img, cv2.MORPH_CLOSE, _KERNEL5)
-        b_c = cv2.morphologyEx(b_img, cv2.MORPH_CLOSE, _KERNEL5)
-        fv = cv2.subtract(a_c, b_c, dtype=cv2.CV_32F)
-        cv2.multiply(fv, cv2.merge((gain, gain, gain)), dst=fv)
         # smoothing mostly along the line (strip columns): noise drops, the edge stays sharp
-        signed = cv2.GaussianBlur(fv, (0, 0), sigmaX=cfg.along_sigma_px, sigmaY=cfg.smooth_sigma_px)
+        along = cfg.along_sigma_px / pool  # in (pooled) strip columns
+        signed = cv2.GaussianBlur(fv, (0, 0), sigmaX=along, sigmaY=cfg.smooth_sigma_px)
         diff = cv2.transform(np.abs(signed), _SUM_CHANNELS)
         diff[~inside] = 0.0
         # noise level: the strip's outer rows (beyond the band), where the CNN saw no contact;
@@ -199,7 +219,8 @@ class LineRefiner:
         # floor stands as many noise units above the noise at every pixel
         z = cv2.divide(diff, gain, scale=self._gain_median) if cfg.adaptive_floor else diff
         k_out = max(0, int((n_rows - 1) / 2 - (band_px + 0.5 * margin_px) / step))
-        outer = np.concatenate([z[:k_out:2, ::2].ravel(), z[n_rows - k_out :: 2, ::2].ravel()])
+        c = max(1, 2 // pool)  # every other half-resolution px along the line
+        outer = np.concatenate([z[:k_out:2, ::c].ravel(), z[n_rows - k_out :: 2, ::c].ravel()])
         outer = outer[outer > 0]
         z_floor = noise_floor(outer, 6.0) if outer.size >= 8 else 0.0
         if cfg.adaptive_floor:  # above the floor, and never under the lowest one
@@ -246,6 +267,7 @@ class LineRefiner:
         tr, det = cxx + cyy, cxx * cyy - cxy * cxy
         disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
         lam1, lam2 = tr / 2 + disc, max(tr / 2 - disc, 1e-9)
+        n *= pool  # the half-resolution pixels the strip's columns stand for
         return LineEstimate(
             a,
             off_px * m_px,
