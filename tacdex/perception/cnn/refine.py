@@ -44,7 +44,8 @@ class RefineConfig:
         relative: threshold inside the band as a fraction of its robust peak signal.
         iterations: band re-centring passes.
         max_turn_deg: largest accepted angle change from the CNN line (deg).
-        min_pixels: fewest above-threshold band pixels (half resolution) for a refit.
+        min_pixels: fewest above-threshold band pixels of the strip (after the pooling:
+            each stands for ``along_pool`` half-resolution px) for a refit.
         smooth_sigma_px: smoothing across the line (half-resolution px).
         along_sigma_px: smoothing along the line (half-resolution px).
         along_pool: after the markers are removed, average the strip's columns (along
