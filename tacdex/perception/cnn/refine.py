@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -98,6 +99,17 @@ _CLOSE_KERNEL = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 5))
 _SUM_CHANNELS = np.ones((1, 3), np.float32)
 
 
+class _Strip(NamedTuple):
+    """A strip of the image around a line (rows across it, columns along it)."""
+
+    signed: np.ndarray  # smoothed signed colour difference, n_rows x n_cols x 3 float32
+    diff: np.ndarray  # its absolute value summed over the channels (0-255 scale)
+    live: np.ndarray  # bool: above the noise floor
+    x: np.ndarray  # pixel centres, full-resolution px from the image centre (u)
+    y: np.ndarray  # ... (v)
+    band_px: float  # half-width of the band around the line (full-resolution px)
+
+
 class LineRefiner:
     """Refine CNN lines on the image (keeps the processed reference between calls)."""
 
@@ -144,17 +156,30 @@ class LineRefiner:
             centre_px: the contact centroid (u, v px), centring the strip along the line
                 (default: the foot of the perpendicular from the image centre).
         """
-        cfg = self.config
         self._reference(rgb_ref, ref_half)
         img = half if half is not None else _halve(rgb)
-        H, W = rgb.shape[:2]
+        strip = self._strip(img, rgb.shape[:2], mm_per_px, line, width_m, centre_px)
+        return self._fit(strip, line, mm_per_px)
+
+    def _strip(
+        self,
+        img: np.ndarray,
+        shape: tuple[int, int],
+        mm_per_px: float,
+        line: LineEstimate,
+        width_m: float,
+        centre_px: tuple[float, float] | None,
+    ) -> _Strip:
+        """The colour difference on a strip around ``line``, and where it is above the noise."""
+        cfg = self.config
+        H, W = shape
         hh, hw = img.shape[:2]
         sx, sy = W / hw, H / hh  # full-resolution px per half-resolution px
         step = 0.5 * (sx + sy)
         m_px = mm_per_px * 1e-3
         o_std = line.offset_std_m if math.isfinite(line.offset_std_m) else 0.0
         half_band = 0.5 * max(width_m, 0.0) + 3.0 * o_std + 0.5e-3
-        band_px = float(np.clip(half_band * 1e3, cfg.min_band_mm, cfg.max_band_mm)) / mm_per_px
+        band_px = min(max(half_band * 1e3, cfg.min_band_mm), cfg.max_band_mm) / mm_per_px
         margin_px = cfg.margin_mm / mm_per_px
         a0, off0 = line.angle_rad, line.offset_m / m_px
         ca, sa = math.cos(a0), math.sin(a0)
@@ -228,10 +253,17 @@ class LineRefiner:
             live = (z > z_floor) & (diff > _MIN_FLOOR)
         else:
             live = diff > max(_MIN_FLOOR, z_floor)
-        # fit in centred coordinates (px from the image centre), as the OpenCV detector
+        # centred coordinates (px from the image centre), as the OpenCV detector's
         x -= cx0
         y -= cy0
-        a, off_px = a0, off0
+        return _Strip(signed, diff, live, x, y, band_px)
+
+    def _fit(self, strip: _Strip, line: LineEstimate, mm_per_px: float) -> LineEstimate | None:
+        """Refit ``line`` to the strip's signal in a band around it (None: not confirmed)."""
+        cfg = self.config
+        signed, diff, live, x, y, band_px = strip
+        m_px = mm_per_px * 1e-3
+        a, off_px = line.angle_rad, line.offset_m / m_px
         for it in range(cfg.iterations):
             ca, sa = math.cos(a), math.sin(a)
             band = (np.abs(-sa * x + ca * y - off_px) < band_px) & live
@@ -268,7 +300,7 @@ class LineRefiner:
         tr, det = cxx + cyy, cxx * cyy - cxy * cxy
         disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
         lam1, lam2 = tr / 2 + disc, max(tr / 2 - disc, 1e-9)
-        n *= pool  # the half-resolution pixels the strip's columns stand for
+        n *= cfg.along_pool  # the half-resolution pixels the strip's columns stand for
         return LineEstimate(
             a,
             off_px * m_px,
