@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from tacdex.perception.order_stats import median, quantile
+from tacdex.perception.order_stats import median, noise_floor, quantile
 
 
 @pytest.mark.parametrize("n", [1, 2, 11, 3811])
@@ -34,3 +34,13 @@ def test_median_of_nothing_or_of_a_nan_is_nan():
     assert math.isnan(median(np.zeros(0)))
     assert math.isnan(median(np.array([1.0, np.nan, 2.0])))
     assert math.isnan(median(np.array([np.nan, 1.0, 2.0, 3.0], np.float32)))
+
+
+def test_noise_floor_is_median_plus_k_robust_sigmas():
+    rng = np.random.default_rng(5)
+    x = rng.normal(3.0, 2.0, 20001).astype(np.float32)
+    mad = np.median(np.abs(x - np.median(x)))
+    assert noise_floor(x, 6.0) == pytest.approx(np.median(x) + 6.0 * 1.4826 * mad, rel=1e-6)
+    # 1.4826 MAD estimates a Gaussian's standard deviation: mu + k sigma within 2 %
+    assert noise_floor(x, 6.0) == pytest.approx(3.0 + 6.0 * 2.0, rel=0.02)
+    assert noise_floor(np.zeros(0, np.float32), 6.0) == 0.0
