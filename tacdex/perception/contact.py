@@ -268,7 +268,12 @@ class ContactDetector:
         are summed over the channels. ``marker_mask`` (H x W uint8, non-zero on markers of
         ``rgb``) is computed when not given.
         """
-        ref, gain, valid_ref, _ = self._reference(rgb_ref)
+        return self._difference(rgb, self._reference(rgb_ref), marker_mask)
+
+    def _difference(
+        self, rgb: np.ndarray, reference: _Reference, marker_mask: np.ndarray | None
+    ) -> np.ndarray:
+        ref, gain, valid_ref, _ = reference
         valid = self._valid(marker_mask, rgb)
         np.multiply(valid, valid_ref, out=valid)
         s = max(self.config.smooth_sigma_px, 0.5)
@@ -362,8 +367,9 @@ class ContactDetector:
         mm_per_px = validate_mm_per_px(mm_per_px)
         cfg = self.config
         h, w = rgb.shape[:2]
-        diff = self.difference(rgb, rgb_ref, marker_mask)
-        noise = self._reference(rgb_ref).noise if cfg.adaptive_floor else None
+        reference = self._reference(rgb_ref)
+        diff = self._difference(rgb, reference, marker_mask)
+        noise = reference.noise if cfg.adaptive_floor else None
         small, fill = self.region(diff, noise)
         mom = cv2.moments(small, binaryImage=True)
         area_px = float(mom["m00"]) * cfg.scale**2
