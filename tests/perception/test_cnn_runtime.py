@@ -39,20 +39,27 @@ def test_a_compiled_model_computes_the_eager_network(cls, backend):
 
 def test_the_estimates_do_not_depend_on_the_runtime(box_edge_slide):
     _, frames = box_edge_slide
-    results = {}
+    results, outputs = {}, {}
     for backend in ("onnxruntime", "torchscript"):
         est = CNNEstimator(backend=backend)
         assert est.backend == backend
         results[backend] = [est.estimate(f) for f in frames[:12]]
+        est._reference(frames[0].rgb_ref)
+        x = np.stack([est.pre.inputs(est._half(f.rgb))[0] for f in frames[:12]])
+        outputs[backend] = est.contact_outputs(x).numpy()
+    # the networks agree to float32 round-off ...
+    np.testing.assert_allclose(outputs["onnxruntime"], outputs["torchscript"], rtol=0, atol=1e-5)
     for a, b in zip(results["onnxruntime"], results["torchscript"], strict=True):
         assert a.contact.contact == b.contact.contact and a.contact.type == b.contact.type
         assert a.slip.state == b.slip.state
         if a.contact.line is not None:
-            # float32 round-off of the network outputs, carried through the refinement: far
-            # below the accuracy goals (0.5 deg, 0.1 mm medians)
-            da = (a.contact.line.angle_rad - b.contact.line.angle_rad + math.pi / 2) % math.pi
-            assert abs(math.degrees(da - math.pi / 2)) < 0.01
-            assert abs(a.contact.line.offset_m - b.contact.line.offset_m) < 1e-6
+            # ... and the refinement carries it on: a strip pixel can cross the noise floor
+            # under one runtime and not the other (a step of ~0.01 deg, seen on AVX-512
+            # CPUs), far inside the line's own stated uncertainty
+            la, lb = a.contact.line, b.contact.line
+            da = (la.angle_rad - lb.angle_rad + math.pi / 2) % math.pi - math.pi / 2
+            assert abs(da) < 0.25 * la.angle_std_rad
+            assert abs(la.offset_m - lb.offset_m) < 0.25 * la.offset_std_m
 
 
 def test_auto_prefers_onnxruntime_and_falls_back_to_torchscript(monkeypatch):
