@@ -228,10 +228,11 @@ class ContactDetector:
         s = self.config.scale
         if s == 1:
             return img
+        # block averages (INTER_AREA at an exact integer factor) of the whole blocks: reduced
+        # pixel (i, j) is the mean of full-resolution rows s i .. s i + s - 1 and columns
+        # s j .. s j + s - 1, as the geometry assumes. (A resize of a whole odd-sized image
+        # is not: at 427 columns to 213 its samples drift by up to a full-resolution pixel.)
         h, w = img.shape[:2]
-        if s == 2:  # bilinear at an exact factor 2 averages 2 x 2 blocks
-            return cv2.resize(img, (w // 2, h // 2), interpolation=cv2.INTER_LINEAR)
-        # block averages (INTER_AREA at an exact integer factor) of the whole blocks
         img = img[: h // s * s, : w // s * s]
         return cv2.resize(img, (w // s, h // s), interpolation=cv2.INTER_AREA)
 

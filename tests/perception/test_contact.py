@@ -47,6 +47,54 @@ def test_equivariance_on_synthetic_lines(angle, offset_px):
     assert abs(est.line.length_m - 150 * MM * 1e-3) < 3e-3
 
 
+def _plain_line_image(angle: float, offset_px: float, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """A shaded band on plain grey gel (no markers), ``w`` px wide, and its reference."""
+    h = 320
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    ca, sa = math.cos(angle), math.sin(angle)
+    cx, cy = (w - 1) / 2, (h - 1) / 2
+    t = (xx - cx) * ca + (yy - cy) * sa
+    d = -(xx - cx) * sa + (yy - cy) * ca - offset_px
+    prof = np.exp(-0.5 * (d / 5.0) ** 2) / (1 + np.exp(np.minimum((np.abs(t) - 75) / 2, 50)))
+    ref = np.full((h, w, 3), 120.0, np.float32)
+    img = ref.copy()
+    img[:, :, 0] += 40 * prof * np.tanh(d / 4)
+    img[:, :, 2] -= 40 * prof * np.tanh(d / 4)
+    img[:, :, 1] += 20 * prof
+    return np.rint(img).astype(np.uint8), np.rint(ref).astype(np.uint8)
+
+
+def test_the_reduced_grid_is_whole_blocks_on_odd_sized_images():
+    """Reduced pixel (i, j) is the mean of full-resolution block (s i.., s j..), whatever
+    the image size: the geometry maps it back to the block's centre."""
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (321, 427, 3), dtype=np.uint8)
+    for s in (2, 3):
+        det = ContactDetector(ContactConfig(scale=s))
+        small = det._reduce(img).astype(np.float64)
+        h, w = 321 // s, 427 // s
+        blocks = img[: h * s, : w * s].astype(np.float64).reshape(h, s, w, s, 3).mean(axis=(1, 3))
+        assert small.shape == blocks.shape
+        assert np.abs(small - blocks).max() <= 0.5 + 1e-9  # rounded to uint8
+
+
+@pytest.mark.parametrize("angle", [0.7, -1.2])
+def test_no_subpixel_bias_on_an_odd_image_width(angle):
+    """Oblique lines on a 427 px wide image (GelSlim's width): the offset is unbiased. A
+    resize of the whole odd-sized image to half its size (213 columns) drifts by up to a
+    full-resolution pixel across it, half a pixel at the centre: 0.32 / 0.47 px of offset
+    bias at these angles."""
+    errors = []
+    for offset_px in (-30.3, -10.0, 0.0, 0.25, 12.5, 25.0):
+        img, ref = _plain_line_image(angle, offset_px, 427)
+        est = ContactDetector().estimate(img, ref, MM)
+        flip = math.cos(est.line.angle_rad - angle) < 0
+        got = (-1 if flip else 1) * est.line.offset_m / (MM * 1e-3)
+        errors.append(got - offset_px)
+    assert abs(np.mean(errors)) < 0.05
+    assert np.abs(errors).max() < 0.1
+
+
 def test_no_contact_gives_none():
     rng = np.random.default_rng(0)
     noisy = lambda: np.clip(REF + rng.normal(0, 3, REF.shape), 0, 255).astype(np.uint8)  # noqa: E731
