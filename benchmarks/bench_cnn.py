@@ -40,7 +40,7 @@ from tacdex.perception.cnn.estimator import CNNEstimator
 from tacdex.perception.estimator import OpenCVEstimator
 from tacdex.perception.evaluation import CLEAR_FRAMES, false_contacts, line_errors
 from tacdex.perception.scenarios import render_case, render_clear, sample_cases
-from tacdex.perception.slip import SlipConfig
+from tacdex.perception.slip import DEFAULT_SLIP_NETWORK, SlipConfig
 from tacdex.sim.frame import SlipState, TactileFrame
 
 
@@ -173,8 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--slip-network",
         choices=["frame", "markers"],
-        default="frame",
-        help="the OpenCV path's slip network (SlipConfig.network)",
+        default=None,
+        help="the OpenCV path's slip network (SlipConfig.network; default markers)",
     )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -198,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     cnn = CNNEstimator()
     raw_lines = CNNEstimator(verify_lines=False)
     for name, eps in (("normal", normal), ("hard", hard)):
-        opencv = OpenCVEstimator(slip=SlipConfig(network=args.slip_network))
+        opencv = OpenCVEstimator(slip=SlipConfig(network=args.slip_network or DEFAULT_SLIP_NETWORK))
         (o, o_ang), (c, c_ang) = run(opencv, eps), run(cnn, eps)
         r, r_ang = run(raw_lines, eps)
         res = {"opencv": o, "cnn": c}

@@ -62,11 +62,17 @@ def palm_estimator() -> OpenCVEstimator:
     contact regions and slip calls enough to cost the pivot: 0.97 -> 0.92 success over the
     100 randomised trials, the misses boxes tipped past their goal (fifteenth session,
     ``docs/measurements.md``). Retuning the loop for it is left to a later change.
+    For the same reason it keeps the slip network over the frame features
+    (``SlipConfig(network="frame")``): the marker-reading network, the default elsewhere,
+    reports more slip on the palms and made the pivot worse (seventh session).
     """
     from tacdex.perception.contact import ContactConfig
     from tacdex.perception.estimator import OpenCVEstimator
+    from tacdex.perception.slip import SlipConfig
 
-    return OpenCVEstimator(contact=ContactConfig(adaptive_floor=False))
+    return OpenCVEstimator(
+        contact=ContactConfig(adaptive_floor=False), slip=SlipConfig(network="frame")
+    )
 
 
 class TactileSensing:

@@ -112,9 +112,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument(
         "--slip-network",
         choices=["frame", "markers"],
-        default="frame",
-        help="opencv: the slip network over the frame features (default) or the one that also "
-        "reads every contact marker",
+        default=None,
+        help="opencv: the slip network that also reads every contact marker (markers, the "
+        "default) or the one over the frame features only (frame)",
     )
     e.set_defaults(func=cmd_eval)
 
@@ -339,6 +339,7 @@ def cmd_calibrate_indentation(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     """Run ``tacdex eval``."""
     from tacdex.perception.evaluation import evaluate
+    from tacdex.perception.slip import DEFAULT_SLIP_NETWORK
 
     if args.n < 1:
         raise ConfigError("--n", args.n, "an integer >= 1")
@@ -346,8 +347,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise ConfigError("--seed", args.seed, "an integer >= 0")
     if args.frames < 2:
         raise ConfigError("--frames", args.frames, "an integer >= 2")
-    if args.slip_network != "frame" and args.estimator != "opencv":
-        raise ConfigError("--slip-network", args.slip_network, "'frame' with --estimator cnn")
+    if args.slip_network not in (None, "frame") and args.estimator != "opencv":
+        raise ConfigError("--slip-network", args.slip_network, "only with --estimator opencv")
     out = evaluate(
         args.seed,
         args.n,
@@ -355,7 +356,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         report=args.report,
         estimator=args.estimator,
         hard=args.hard,
-        slip_network=args.slip_network,
+        slip_network=args.slip_network or DEFAULT_SLIP_NETWORK,
     )
     if args.json:
         print(json.dumps(out))

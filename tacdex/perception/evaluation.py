@@ -129,7 +129,7 @@ def evaluate(
     report: str | Path | None = None,
     estimator: str = "opencv",
     hard: bool = False,
-    slip_network: str = "frame",
+    slip_network: str | None = None,
 ) -> dict[str, object]:
     """Render ``n`` held-out episodes from ``seed``, run the estimators, return the metrics.
 
@@ -137,10 +137,11 @@ def evaluate(
     ``estimator`` picks the family (``opencv`` or ``cnn``); ``hard`` applies the hardest
     image randomisation (strong noise, uneven light, blur, JPEG, painted-out markers) to
     every rendered frame, drawn from the same seed. ``slip_network`` picks the OpenCV
-    path's slip network (``frame`` or ``markers``, see
+    path's slip network (``markers``, the default, or ``frame``, see
     :class:`~tacdex.perception.slip.SlipConfig`).
     """
     from tacdex.perception.cnn import load_estimator
+    from tacdex.perception.slip import DEFAULT_SLIP_NETWORK
 
     cases = sample_cases(seed, n, frames, approach_frames)
     acc = _Acc()
@@ -163,7 +164,7 @@ def evaluate(
     total = int(conf.sum())
     out: dict[str, object] = {
         "estimator": estimator,
-        "slip_network": slip_network if estimator == "opencv" else None,
+        "slip_network": (slip_network or DEFAULT_SLIP_NETWORK) if estimator == "opencv" else None,
         "hard": hard,
         "seed": seed,
         "episodes": n,

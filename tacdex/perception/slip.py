@@ -70,20 +70,29 @@ from tacdex.perception.slip_sequence import (
 )
 from tacdex.sim.frame import SlipState
 
-__all__ = ["SlipConfig", "SlipDetector", "SlipEstimate", "default_model", "fit_rigid_2d"]
+__all__ = [
+    "DEFAULT_SLIP_NETWORK",
+    "SlipConfig",
+    "SlipDetector",
+    "SlipEstimate",
+    "default_model",
+    "fit_rigid_2d",
+]
 
 #: a fitted slip classifier: the recurrent one or the logistic one with its forward filter
 SlipClassifier = SlipGRU | SlipModel
 #: the shipped recurrent networks: over the frame features, and also over the markers
 SLIP_NETWORKS: tuple[str, ...] = ("frame", "markers")
+#: the network the estimators use unless told otherwise (see :class:`SlipConfig`)
+DEFAULT_SLIP_NETWORK = "markers"
 _MODELS: dict[str, SlipClassifier | None] = {}
 
 
-def default_model(network: str = "frame") -> SlipClassifier | None:
-    """A shipped slip classifier (loaded once): ``frame`` (the default) the recurrent
-    :class:`SlipGRU` over the frame features, else the logistic :class:`SlipModel`, or None
-    when neither file is there; ``markers`` the network that also reads every contact
-    marker (``slip_gru_markers.npz``)."""
+def default_model(network: str = DEFAULT_SLIP_NETWORK) -> SlipClassifier | None:
+    """A shipped slip classifier (loaded once): ``markers`` (the default) the recurrent
+    :class:`SlipGRU` that also reads every contact marker (``slip_gru_markers.npz``);
+    ``frame`` the one over the frame features only (``slip_gru.npz``), else the logistic
+    :class:`SlipModel`, or None when neither file is there."""
     if network not in SLIP_NETWORKS:
         raise ConfigError("network", network, f"one of {list(SLIP_NETWORKS)}")
     if network not in _MODELS:
@@ -142,12 +151,15 @@ class SlipConfig:
             ``rules``: the hand-set thresholds above. The learned path reads ``window``,
             ``residual_px``, ``follow_tolerance`` and ``confirm_frames``; the others apply to
             ``rules``.
-        network: which shipped network the learned path uses: ``frame`` (default) over
-            the frame features, or ``markers``, which also reads every contact marker and
-            estimates the slipping share (:attr:`SlipEstimate.slip_fraction`). ``markers``
-            is more accurate on ``tacdex eval`` (seeds 0-5: mean 0.931 against 0.923) but
-            made the tactile pivot worse (0.74 against 0.79 over the 100 trials of
-            ``tacdex trial``), so it is not the default.
+        network: which shipped network the learned path uses: ``markers`` (default),
+            which also reads every contact marker and estimates the slipping share
+            (:attr:`SlipEstimate.slip_fraction`), or ``frame``, over the frame features
+            only. ``markers`` is the more accurate on ``tacdex eval``: development seeds
+            300-304 mean 0.938 against 0.932 (seventeenth session; seeds 0-5 in the
+            seventh: 0.931 against 0.923). The tactile loop keeps ``frame``
+            (:func:`tacdex.control.tactile_loop.palm_estimator`): it was tuned with it,
+            and ``markers`` made its pivot worse (0.74 against 0.79 success over 100
+            trials, seventh session).
     """
 
     window: int = 3
@@ -169,7 +181,7 @@ class SlipConfig:
     growth_ratio: float = 0.7
     growth_min_px: float = 1.0
     method: str = "learned"
-    network: str = "frame"
+    network: str = DEFAULT_SLIP_NETWORK
 
     def __post_init__(self) -> None:
         if self.method not in ("learned", "rules"):

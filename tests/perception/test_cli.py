@@ -85,8 +85,13 @@ def test_estimate_sequence_and_calibration(tmp_path, capsys):
     assert code == 0 and len(rows) == len(frames)
     assert rows[-1]["contact"] and rows[-1]["slip"] in {"stick", "partial", "gross"}
     assert rows[-1]["flow"]["found"] > 500
-    # the slip share: null from the default slip network, which does not estimate it
-    assert all(r["slip_fraction"] is None for r in rows)
+    # the slip share, from the default (marker-reading) slip network: a share on every
+    # contact frame, null without contact
+    for r in rows:
+        if r["contact"]:
+            assert 0.0 <= r["slip_fraction"] <= 1.0
+        else:
+            assert r["slip_fraction"] is None
 
 
 def test_estimate_from_a_live_camera(monkeypatch, capsys):
@@ -171,14 +176,14 @@ def test_eval_json(capsys, tmp_path):
     # each episode's sensor with the object held clear of the gel: no contact to report
     assert d["no_contact"] == {"frames": 2 * CLEAR_FRAMES, "false_contact_rate": 0.0}
     assert (tmp_path / "r.png").stat().st_size > 1000
-    assert d["slip_network"] == "frame"
-    # the same set with the slip network that reads the markers: same frames and lines
+    assert d["slip_network"] == "markers"  # the default
+    # the same set with the slip network over the frame features only: same frames and lines
     code, out = run_cli(
-        ["eval", "--seed", "5", "--n", "2", "--frames", "8", "--json", "--slip-network", "markers"],
+        ["eval", "--seed", "5", "--n", "2", "--frames", "8", "--json", "--slip-network", "frame"],
         capsys,
     )
     m = json.loads(out)
-    assert code == 0 and m["slip_network"] == "markers" and m["frames"] == d["frames"]
+    assert code == 0 and m["slip_network"] == "frame" and m["frames"] == d["frames"]
     assert m["line_angle_err_deg"] == d["line_angle_err_deg"]
     with pytest.raises(TacdexError, match="slip-network"):
         run_cli(["eval", "--estimator", "cnn", "--slip-network", "markers"], capsys)

@@ -109,7 +109,7 @@ def test_model_file_round_trip(tmp_path):
 
 
 def test_shipped_model_loads_and_gives_probabilities():
-    model = default_model()
+    model = default_model("frame")
     assert model is not None
     p = model.probabilities(np.zeros((4, len(FEATURES))))
     assert p.shape == (4, 3) and np.allclose(p.sum(axis=1), 1.0)

@@ -251,7 +251,8 @@ def test_detector_gives_marker_rows_and_the_shipped_slip_share_follows_the_simul
     model = default_model("markers")
     assert isinstance(model, SlipGRU) and model.uses_markers
     assert GRU_MARKERS_PATH.stat().st_size < 100_000
-    assert not default_model().uses_markers  # the default network reads the frame features
+    assert default_model() is model  # the default network reads the markers
+    assert not default_model("frame").uses_markers  # the other only the frame features
     with pytest.raises(ConfigError, match="network"):
         SlipConfig(network="pixels")
     with pytest.raises(ConfigError, match="network"):

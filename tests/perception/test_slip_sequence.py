@@ -154,13 +154,16 @@ def test_file_round_trip_and_bad_files(tmp_path, small_gru):
         SlipGRU.load(tmp_path / "shape.npz")
 
 
-def test_shipped_gru_is_the_default_and_is_plain_arrays():
+def test_shipped_grus_are_plain_arrays_and_the_marker_reading_one_is_the_default():
     from tacdex.perception.slip import default_model
+    from tacdex.perception.slip_sequence import GRU_MARKERS_PATH
 
-    assert GRU_MODEL_PATH.is_file() and GRU_MODEL_PATH.stat().st_size < 100_000
-    assert isinstance(default_model(), SlipGRU)
-    with np.load(GRU_MODEL_PATH, allow_pickle=False) as z:
-        assert all(z[k].dtype != object for k in z.files)
+    for path in (GRU_MODEL_PATH, GRU_MARKERS_PATH):
+        assert path.is_file() and path.stat().st_size < 100_000
+        with np.load(path, allow_pickle=False) as z:
+            assert all(z[k].dtype != object for k in z.files)
+    assert isinstance(default_model("frame"), SlipGRU) and not default_model("frame").uses_markers
+    assert default_model().uses_markers
 
 
 def test_collect_does_not_depend_on_the_worker_count():

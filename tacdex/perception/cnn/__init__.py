@@ -17,9 +17,10 @@ from __future__ import annotations
 from typing import Any
 
 
-def load_estimator(name: str, slip_network: str = "frame") -> Any:
+def load_estimator(name: str, slip_network: str | None = None) -> Any:
     """A fresh estimator of family ``name``: ``"opencv"`` or ``"cnn"`` (shipped weights);
-    ``slip_network`` picks the OpenCV path's slip network (``"frame"`` or ``"markers"``).
+    ``slip_network`` picks the OpenCV path's slip network (``"markers"``, the default, or
+    ``"frame"``).
 
     Raises :class:`tacdex.errors.ConfigError` for another name.
     """

@@ -82,15 +82,15 @@ SLIP_CLASS_WEIGHTS = (1.0, 1.0, 2.0, 0.5)
 CONTACT_TYPE_BIAS = (0.0, 0.0, 1.0, 0.0)
 
 
-def load_estimator(name: str, slip_network: str = "frame") -> Estimator:
+def load_estimator(name: str, slip_network: str | None = None) -> Estimator:
     """A fresh estimator of family ``name``: ``opencv`` or ``cnn`` (shipped weights);
     ``slip_network`` picks the OpenCV path's slip network
     (:attr:`~tacdex.perception.slip.SlipConfig.network`)."""
     if name == "opencv":
         from tacdex.perception.estimator import OpenCVEstimator
-        from tacdex.perception.slip import SlipConfig
+        from tacdex.perception.slip import DEFAULT_SLIP_NETWORK, SlipConfig
 
-        return OpenCVEstimator(slip=SlipConfig(network=slip_network))
+        return OpenCVEstimator(slip=SlipConfig(network=slip_network or DEFAULT_SLIP_NETWORK))
     if name == "cnn":
         return CNNEstimator()
     raise ConfigError("estimator", name, f"one of {list(ESTIMATOR_NAMES)}")
