@@ -225,6 +225,7 @@ def bench_dataset(args: argparse.Namespace | None = None) -> dict[str, Any]:
         )
         >= 2000,
         "loader_ge_1000_sps": load["num_workers_2"]["samples_per_s"] >= 1000,
+        "loader_in_process_ge_1000_sps": load["num_workers_0"]["samples_per_s"] >= 1000,
     }
     return out
 

@@ -21,7 +21,11 @@ state and slipping share, and fits one of:
     python -m tacdex.perception.slip_fit --model logistic --seeds 100-125   # slip_model.npz
 
 The shipped files were made with exactly those commands (about 5 min for the first on two
-cores, 13 for the second: 5 to render, 8 to fit on one thread). The settings were chosen on
+cores, 13 for the second: 5 to render, 8 to fit on one thread), before the seventeenth
+session made the contact stage's reduced grid whole blocks: the regions, and so the
+features, have changed a little since, and a refit gives a slightly different network (the
+frame one refit: 0.929 against the shipped 0.932 on development seeds 300-304 of ``tacdex
+eval``, so the shipped files stay). The settings were chosen on
 seeds 118-125 with the rest for fitting (per-frame accuracy of the network alone, no filter
 rule): the frame-feature GRU (16 units, 400 steps of 256 contacts) gave 0.921-0.932 over
 three initialisation seeds, the logistic model 0.89; the marker-reading GRU (32 units,
