@@ -20,6 +20,10 @@ state and slipping share, and fits one of:
     python -m tacdex.perception.slip_fit --model gru-markers # slip_gru_markers.npz, same seeds
     python -m tacdex.perception.slip_fit --model logistic --seeds 100-125   # slip_model.npz
 
+``--adaptive-floor`` records the features on the contact regions the estimators compute by
+default (the adaptive noise floor); the shipped fits used one floor for the whole image (a
+marker network refit with it scored the same: see ``docs/measurements.md``).
+
 The shipped files were made with exactly those commands (about 5 min for the first on two
 cores, 13 for the second: 5 to render, 8 to fit on one thread), before the seventeenth
 session made the contact stage's reduced grid whole blocks: the regions, and so the
@@ -94,11 +98,18 @@ def true_slip_fraction(contact_mask: np.ndarray, stick_mask: np.ndarray) -> floa
 
 
 def _collect_seed(
-    seed: int, n: int, frames: int, approach_frames: int, markers: bool = False
+    seed: int,
+    n: int,
+    frames: int,
+    approach_frames: int,
+    markers: bool = False,
+    adaptive_floor: bool = False,
 ) -> SeedPart:
     """One seed's features, states, contact numbers (from 0) and its number of contacts;
     with ``markers`` also the true slipping shares, the frames' marker rows (joined) and
-    their counts."""
+    their counts. ``adaptive_floor`` computes the contact regions as the estimators do by
+    default (:attr:`~tacdex.perception.contact.ContactConfig.adaptive_floor`) instead of
+    with one noise floor."""
     from tacdex.perception.contact import ContactConfig
     from tacdex.perception.estimator import OpenCVEstimator
     from tacdex.perception.scenarios import render_case, sample_cases
@@ -112,10 +123,10 @@ def _collect_seed(
     offset = 0
     for case in sample_cases(seed, n, frames, approach_frames):
         # no shipped model needed; the shipped networks were fitted on contact regions with
-        # one noise floor for the whole image, so that this command reproduces them (the
-        # estimators' default adaptive floor moves their inputs a little: see the README)
+        # one noise floor for the whole image (the estimators' default adaptive floor moves
+        # their inputs a little: see the README)
         est = OpenCVEstimator(
-            contact=ContactConfig(adaptive_floor=False), slip=SlipConfig(method="rules")
+            contact=ContactConfig(adaptive_floor=adaptive_floor), slip=SlipConfig(method="rules")
         )
         rec = _Recorder(markers)
         est.slip.use_filter(rec)
@@ -163,23 +174,34 @@ class SlipSamples:
 
 
 def collect_samples(
-    seeds: list[int], n: int = 20, frames: int = 30, approach_frames: int = 6, workers: int = 1
+    seeds: list[int],
+    n: int = 20,
+    frames: int = 30,
+    approach_frames: int = 6,
+    workers: int = 1,
+    adaptive_floor: bool = False,
 ) -> SlipSamples:
     """:func:`collect` with every frame's marker rows and true slipping share."""
-    args = [(s, n, frames, approach_frames, True) for s in seeds]
+    args = [(s, n, frames, approach_frames, True, adaptive_floor) for s in seeds]
     return SlipSamples(*collect_seeds(_collect_seed, args, workers))
 
 
 def collect(
-    seeds: list[int], n: int = 20, frames: int = 30, approach_frames: int = 6, workers: int = 1
+    seeds: list[int],
+    n: int = 20,
+    frames: int = 30,
+    approach_frames: int = 6,
+    workers: int = 1,
+    adaptive_floor: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Features (N x F), true slip states (N,) and contact numbers (N,) of contact frames.
 
     A contact is a run of frames between two resets of the slip detector's filter (the
     estimator lost the contact, or a new episode began): the frames a recurrent model
     reads as one sequence. ``workers`` processes render the seeds; the result does not
-    depend on their number."""
-    return collect_seeds(_collect_seed, [(s, n, frames, approach_frames) for s in seeds], workers)
+    depend on their number; ``adaptive_floor`` as in :func:`_collect_seed`."""
+    args = [(s, n, frames, approach_frames, False, adaptive_floor) for s in seeds]
+    return collect_seeds(_collect_seed, args, workers)
 
 
 def collect_seeds(
@@ -530,10 +552,18 @@ def main(argv: list[str] | None = None) -> int:
         "--stick-belief", type=float, default=0.6, help="logistic filter: stick threshold"
     )
     ap.add_argument("--out", default=None, help="output npz (default: the shipped file)")
+    ap.add_argument(
+        "--adaptive-floor",
+        action="store_true",
+        help="features from contact regions with the estimators' default adaptive noise floor "
+        "(the shipped networks: one floor)",
+    )
     args = ap.parse_args(argv)
     seeds = checked_seeds(ap, args)
     if args.model == "gru-markers":
-        samples = collect_samples(seeds, args.n, workers=args.workers)
+        samples = collect_samples(
+            seeds, args.n, workers=args.workers, adaptive_floor=args.adaptive_floor
+        )
         out = args.out or str(GRU_MARKERS_PATH)
         gru = fit_marker_gru(
             samples,
@@ -548,7 +578,9 @@ def main(argv: list[str] | None = None) -> int:
         y = samples.y
         accuracy = sequence_accuracy(gru, samples.x, y, samples.contacts, samples.rows())
     elif args.model == "gru":
-        x, y, contacts = collect(seeds, args.n, workers=args.workers)
+        x, y, contacts = collect(
+            seeds, args.n, workers=args.workers, adaptive_floor=args.adaptive_floor
+        )
         out = args.out or str(GRU_MODEL_PATH)
         gru = fit_gru(
             x, y, contacts, args.hidden or 16, args.iterations or 400, args.seed,
@@ -557,7 +589,9 @@ def main(argv: list[str] | None = None) -> int:
         gru.save(out)
         accuracy = sequence_accuracy(gru, x, y, contacts)
     else:
-        x, y, contacts = collect(seeds, args.n, workers=args.workers)
+        x, y, contacts = collect(
+            seeds, args.n, workers=args.workers, adaptive_floor=args.adaptive_floor
+        )
         out = args.out or str(MODEL_PATH)
         model = fit(x, y, args.lam, args.stay, args.stick_belief)
         model.save(out)

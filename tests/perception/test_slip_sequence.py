@@ -176,6 +176,26 @@ def test_collect_does_not_depend_on_the_worker_count():
     assert len(np.unique(one[2])) >= 2  # one contact per episode at least
 
 
+def test_the_fit_can_take_its_regions_with_the_adaptive_floor(monkeypatch):
+    """``--adaptive-floor`` records the features on the contact regions the estimators
+    compute by default; without it, on regions with one noise floor (the shipped fits)."""
+    import tacdex.perception.estimator as estimator_module
+    from tacdex.perception.slip_fit import collect
+
+    seen = []
+    real = estimator_module.OpenCVEstimator
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["contact"].adaptive_floor)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(estimator_module, "OpenCVEstimator", spy)
+    for flag in (False, True):
+        x, y, _ = collect([100], n=1, frames=8, approach_frames=2, adaptive_floor=flag)
+        assert len(x) == len(y) > 0 and np.all(np.isfinite(x))
+    assert seen == [False, True]
+
+
 def test_bad_seed_lists_are_named():
     from tacdex.perception.slip_fit import parse_seeds
 
