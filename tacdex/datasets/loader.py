@@ -102,6 +102,13 @@ class TactileDataset(torch.utils.data.Dataset):
 
     A sample is a dict of numpy arrays (``mm_per_px`` a float); torch's default collate
     turns them into tensors.
+
+    With ``num_workers > 0`` each batch reaches the main process through freshly allocated
+    shared memory, which costs more than reading it: on the 2-core development machine
+    about 12 ms per 13 MB (a batch of 32 ``rgb`` frames) against 3 ms for the same stack in
+    ordinary memory, so a loader of images can be faster in-process
+    (``benchmarks/bench_dataset.py`` reports both). ``rgb_ref`` is the same for every frame
+    of an episode; leaving it out of ``keys`` halves the traffic of an image loader.
     """
 
     def __init__(
