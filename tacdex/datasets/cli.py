@@ -102,8 +102,10 @@ def cmd_process(args: argparse.Namespace) -> int:
     from tacdex.datasets.estimators import EstimatorFamily
     from tacdex.datasets.process import process_dataset, process_images
     from tacdex.datasets.schema import MANIFEST_FILE
+    from tacdex.perception.cnn.estimator import check_slip_network
 
-    family = EstimatorFamily(args.estimator)
+    check_slip_network(args.estimator, args.slip_network, "--slip-network")
+    family = EstimatorFamily(args.estimator, slip_network=args.slip_network)
     source = Path(args.source)
     if not source.exists():
         raise InputError(f"SOURCE not found: {source} (a dataset folder, image folder or video)")
@@ -181,6 +183,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--json", action="store_true", help="print the problems as JSON")
     v.set_defaults(func=cmd_verify)
 
+    from tacdex.perception.cli import add_slip_network_argument
+
     r = dsub.add_parser("process", help="run the estimators over a dataset, images or video")
     r.add_argument("source", help="dataset folder, folder of images, or a video file")
     r.add_argument("--out", required=True, help="results file (RESULTS.h5)")
@@ -194,6 +198,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="estimator family: opencv (default, the more accurate on the held-out suite) "
         "or cnn (the shipped convnets, batched over each episode)",
     )
+    add_slip_network_argument(r)
     r.add_argument("--no-report", action="store_true", help="skip the JSON + PNG report")
     r.add_argument("--json", action="store_true", help="(default) print a JSON summary")
     r.set_defaults(func=cmd_process)

@@ -65,12 +65,16 @@ class PerceptionEstimator:
         use_markers: pass the dataset's stored ``markers_px`` to the estimator instead of
             detecting markers in the image. Off by default: in a simulated dataset they
             are the true positions, which a real sensor does not give.
+        slip_network: the OpenCV family's slip network (``markers`` or ``frame``; None:
+            :data:`~tacdex.perception.slip.DEFAULT_SLIP_NETWORK`).
     """
 
-    def __init__(self, family: str = "opencv", use_markers: bool = False) -> None:
+    def __init__(
+        self, family: str = "opencv", use_markers: bool = False, slip_network: str | None = None
+    ) -> None:
         from tacdex.perception.cnn import load_estimator
 
-        self._estimator = load_estimator(family)
+        self._estimator = load_estimator(family, slip_network)
         self.family = family
         self.name = f"perception-{family}"
         self.use_markers = use_markers
@@ -118,15 +122,28 @@ class PerceptionEstimator:
 class EstimatorFamily:
     """Picklable factory of :class:`PerceptionEstimator` for one family (pool workers)."""
 
-    def __init__(self, family: str = "opencv", use_markers: bool = False) -> None:
+    def __init__(
+        self, family: str = "opencv", use_markers: bool = False, slip_network: str | None = None
+    ) -> None:
+        from tacdex.perception.cnn.estimator import check_slip_network
+
         if family not in ESTIMATOR_FAMILIES:
             raise ConfigError("estimator", family, f"one of {list(ESTIMATOR_FAMILIES)}")
-        self.family, self.use_markers = family, use_markers
+        check_slip_network(family, slip_network)
+        self.family, self.use_markers, self.slip_network = family, use_markers, slip_network
         self.name = f"perception-{family}"
+
+    @property
+    def slip_network_used(self) -> str | None:
+        """The OpenCV family's slip network as it runs (its default when none was given);
+        None for the CNN family."""
+        from tacdex.perception.slip import DEFAULT_SLIP_NETWORK
+
+        return (self.slip_network or DEFAULT_SLIP_NETWORK) if self.family == "opencv" else None
 
     def __call__(self) -> PerceptionEstimator:
         """A fresh estimator of this family."""
-        return PerceptionEstimator(self.family, self.use_markers)
+        return PerceptionEstimator(self.family, self.use_markers, self.slip_network)
 
 
 def estimate_fields(est: Any) -> dict[str, Any]:

@@ -105,6 +105,13 @@ def _run_tasks(
         )
 
 
+def _slip_network_attr(factory: object) -> dict[str, str]:
+    """``{"slip_network": name}`` for a perception family that has one (the OpenCV path's
+    network, as run), else nothing."""
+    network = getattr(factory, "slip_network_used", None)
+    return {"slip_network": str(network)} if network else {}
+
+
 def _check_out(out: Path) -> None:
     if out.is_dir():
         raise DatasetError("--out is a folder; give a results file name (RESULTS.h5)", path=out)
@@ -218,6 +225,7 @@ def process_dataset(
         "source": str(root.resolve()),
         "source_kind": "dataset",
         "estimator": str(name),
+        **_slip_network_attr(estimator),
         "shards": [e["file"] for e in manifest["shards"]],
         "contact_types": list(CONTACT_TYPES),
         "has_ground_truth": 1,
@@ -291,6 +299,7 @@ def process_images(
         "reference": str(Path(reference).resolve()),
         "files": names,
         "estimator": str(getattr(est, "name", type(est).__name__)),
+        **_slip_network_attr(estimator),
         "contact_types": list(CONTACT_TYPES),
         "has_ground_truth": 0,
         "mm_per_px": float(mm_per_px),

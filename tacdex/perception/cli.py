@@ -54,6 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="opencv",
         help="estimator family (default opencv, the most accurate on the held-out suite)",
     )
+    add_slip_network_argument(p)
     p.add_argument(
         "--indentation",
         metavar="MODEL.npz",
@@ -109,14 +110,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="hardest image randomisation: strong noise, uneven light, blur, JPEG, missing markers",
     )
-    e.add_argument(
+    add_slip_network_argument(e)
+    e.set_defaults(func=cmd_eval)
+
+
+def add_slip_network_argument(p: argparse.ArgumentParser) -> None:
+    """``--slip-network`` (the OpenCV path's slip network; default: its default)."""
+    p.add_argument(
         "--slip-network",
         choices=["frame", "markers"],
         default=None,
         help="opencv: the slip network that also reads every contact marker (markers, the "
         "default) or the one over the frame features only (frame)",
     )
-    e.set_defaults(func=cmd_eval)
 
 
 def _add_scale_arguments(p: argparse.ArgumentParser) -> None:
@@ -175,6 +181,7 @@ def _indentation_json(
 def cmd_estimate(args: argparse.Namespace) -> int:
     """Run ``tacdex estimate``."""
     from tacdex.perception.cnn import load_estimator
+    from tacdex.perception.cnn.estimator import check_slip_network
     from tacdex.perception.io import read_image
 
     sources = [args.image is not None, args.sequence is not None, args.camera is not None]
@@ -194,7 +201,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         raise InputError("--depth-out needs --indentation MODEL.npz")
     if args.depth_out and not args.depth_out.endswith(".npy"):
         raise ConfigError("--depth-out", args.depth_out, "a .npy file name")
-    est = load_estimator(args.estimator)
+    check_slip_network(args.estimator, args.slip_network, "--slip-network")
+    est = load_estimator(args.estimator, args.slip_network)
     if args.image is None:
         return _estimate_stream(args, est)
     cal, ref, scale = _reference_and_scale(args)
@@ -338,8 +346,8 @@ def cmd_calibrate_indentation(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     """Run ``tacdex eval``."""
+    from tacdex.perception.cnn.estimator import check_slip_network
     from tacdex.perception.evaluation import evaluate
-    from tacdex.perception.slip import DEFAULT_SLIP_NETWORK
 
     if args.n < 1:
         raise ConfigError("--n", args.n, "an integer >= 1")
@@ -347,8 +355,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise ConfigError("--seed", args.seed, "an integer >= 0")
     if args.frames < 2:
         raise ConfigError("--frames", args.frames, "an integer >= 2")
-    if args.slip_network not in (None, "frame") and args.estimator != "opencv":
-        raise ConfigError("--slip-network", args.slip_network, "only with --estimator opencv")
+    check_slip_network(args.estimator, args.slip_network, "--slip-network")
     out = evaluate(
         args.seed,
         args.n,
@@ -356,7 +363,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         report=args.report,
         estimator=args.estimator,
         hard=args.hard,
-        slip_network=args.slip_network or DEFAULT_SLIP_NETWORK,
+        slip_network=args.slip_network,
     )
     if args.json:
         print(json.dumps(out))

@@ -236,3 +236,39 @@ def test_process_with_perception_equals_direct_estimates(reference, tmp_path, ca
         == 0
     )
     assert json.loads(capsys.readouterr().out)["frames"] == 24
+
+
+def test_process_takes_the_slip_network_and_records_it(reference, tmp_path, capsys):
+    from tacdex.datasets.estimators import EstimatorFamily, PerceptionEstimator
+    from tacdex.datasets.process import process_dataset
+    from tacdex.errors import ConfigError
+
+    config, root, _ = reference
+    slips = {}
+    for network in (None, "frame"):
+        out = tmp_path / f"results-{network}.h5"
+        process_dataset(root, out, workers=1, estimator=EstimatorFamily(slip_network=network))
+        with h5py.File(out, "r") as f:
+            assert json.loads(f.attrs["slip_network"]) == (network or "markers")
+            slips[network] = f["estimates/slip_state"][()]
+            episode = f["index/episode"][()]
+    # the frame network's states, run directly over shard 0 in this process
+    est = PerceptionEstimator(slip_network="frame")
+    with ShardReader(root / "shard-00000.h5") as reader:
+        for j in range(reader.n_episodes):
+            arrays = reader.episode_arrays(j)
+            est.reset()
+            rows = np.flatnonzero(episode == config.shard_episodes(0)[j])
+            for i, row in enumerate(rows):
+                direct = est(arrays["rgb"][i], arrays["rgb_ref"], float(arrays["mm_per_px"]))
+                assert slips["frame"][row] == direct["slip_state"]
+    with pytest.raises(ConfigError, match="slip_network"):
+        EstimatorFamily("cnn", slip_network="markers")
+    with pytest.raises(ConfigError, match="slip_network"):
+        EstimatorFamily(slip_network="pixels")
+    args = ["dataset", "process", str(root), "--out", str(tmp_path / "r3.h5"), "--workers", "1"]
+    code = cli_main([*args, "--slip-network", "frame", "--no-report"])
+    assert code == 0
+    with h5py.File(tmp_path / "r3.h5", "r") as f:
+        assert json.loads(f.attrs["slip_network"]) == "frame"
+        np.testing.assert_array_equal(f["estimates/slip_state"][()], slips["frame"])

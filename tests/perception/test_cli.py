@@ -92,6 +92,14 @@ def test_estimate_sequence_and_calibration(tmp_path, capsys):
             assert 0.0 <= r["slip_fraction"] <= 1.0
         else:
             assert r["slip_fraction"] is None
+    # --slip-network frame: the network over the frame features, which gives no share
+    args = ["estimate", "--sequence", str(seq), "--reference", str(tmp_path / "ref.png")]
+    code, out = run_cli([*args, "--json", "--slip-network", "frame"], capsys)
+    rows = [json.loads(line) for line in out.splitlines()]
+    assert code == 0 and len(rows) == len(frames)
+    assert all(r["slip_fraction"] is None for r in rows)
+    with pytest.raises(TacdexError, match="slip-network"):
+        run_cli([*args, "--estimator", "cnn", "--slip-network", "markers"], capsys)
 
 
 def test_estimate_from_a_live_camera(monkeypatch, capsys):

@@ -82,10 +82,26 @@ SLIP_CLASS_WEIGHTS = (1.0, 1.0, 2.0, 0.5)
 CONTACT_TYPE_BIAS = (0.0, 0.0, 1.0, 0.0)
 
 
+def check_slip_network(family: str, network: str | None, field: str = "slip_network") -> None:
+    """Raise :class:`ConfigError` (naming ``field``) unless ``network`` is None or a slip
+    network of the OpenCV path (:data:`~tacdex.perception.slip.SLIP_NETWORKS`) with
+    ``family`` ``opencv``. ``frame`` passes with ``cnn`` too, where it changes nothing, as
+    it did while it was the default."""
+    from tacdex.perception.slip import SLIP_NETWORKS
+
+    if network is None:
+        return
+    if network not in SLIP_NETWORKS:
+        raise ConfigError(field, network, f"one of {list(SLIP_NETWORKS)}")
+    if family != "opencv" and network != "frame":
+        raise ConfigError(field, network, "only with --estimator opencv")
+
+
 def load_estimator(name: str, slip_network: str | None = None) -> Estimator:
     """A fresh estimator of family ``name``: ``opencv`` or ``cnn`` (shipped weights);
     ``slip_network`` picks the OpenCV path's slip network
-    (:attr:`~tacdex.perception.slip.SlipConfig.network`)."""
+    (:attr:`~tacdex.perception.slip.SlipConfig.network`; None: its default)."""
+    check_slip_network(name, slip_network)
     if name == "opencv":
         from tacdex.perception.estimator import OpenCVEstimator
         from tacdex.perception.slip import DEFAULT_SLIP_NETWORK, SlipConfig
