@@ -202,6 +202,18 @@ def test_cli_verify_and_info(reference, tmp_path, capsys):
     assert report["ok"] is False and report["problems"][0]["file"] == "shard-00002.h5"
 
 
+def _direct_estimates(est, root, config, shard: int, episode: np.ndarray):
+    """(results row, the estimate) of every frame of ``shard``, estimated episode by
+    episode in this process; ``episode`` is the results file's episode index."""
+    with ShardReader(root / f"shard-{shard:05d}.h5") as reader:
+        for j in range(reader.n_episodes):
+            arrays = reader.episode_arrays(j)
+            est.reset()
+            rows = np.flatnonzero(episode == config.shard_episodes(shard)[j])
+            for i, row in enumerate(rows):
+                yield row, est(arrays["rgb"][i], arrays["rgb_ref"], float(arrays["mm_per_px"]))
+
+
 def test_process_with_perception_equals_direct_estimates(reference, tmp_path, capsys):
     from tacdex.datasets.estimators import PerceptionEstimator
     from tacdex.datasets.process import process_dataset
@@ -216,17 +228,10 @@ def test_process_with_perception_equals_direct_estimates(reference, tmp_path, ca
         contact = f["estimates/contact"][()]
         episode = f["index/episode"][()]
     # the same estimator run directly over shard 1, episode by episode, in this process
-    est = PerceptionEstimator()
-    with ShardReader(root / "shard-00001.h5") as reader:
-        for j in range(reader.n_episodes):
-            arrays = reader.episode_arrays(j)
-            est.reset()
-            rows = np.flatnonzero(episode == config.shard_episodes(1)[j])
-            for i, row in enumerate(rows):
-                direct = est(arrays["rgb"][i], arrays["rgb_ref"], float(arrays["mm_per_px"]))
-                assert contact[row] == direct["contact"]
-                assert slip[row] == direct["slip_state"]
-                np.testing.assert_array_equal(line[row], direct.get("line", np.full(3, np.nan)))
+    for row, direct in _direct_estimates(PerceptionEstimator(), root, config, 1, episode):
+        assert contact[row] == direct["contact"]
+        assert slip[row] == direct["slip_state"]
+        np.testing.assert_array_equal(line[row], direct.get("line", np.full(3, np.nan)))
     report = json.loads((tmp_path / "results.report.json").read_text())
     assert report["frames"] == 24 and sum(map(sum, report["slip_confusion"]["counts"])) == 24
     assert (
@@ -254,14 +259,8 @@ def test_process_takes_the_slip_network_and_records_it(reference, tmp_path, caps
             episode = f["index/episode"][()]
     # the frame network's states, run directly over shard 0 in this process
     est = PerceptionEstimator(slip_network="frame")
-    with ShardReader(root / "shard-00000.h5") as reader:
-        for j in range(reader.n_episodes):
-            arrays = reader.episode_arrays(j)
-            est.reset()
-            rows = np.flatnonzero(episode == config.shard_episodes(0)[j])
-            for i, row in enumerate(rows):
-                direct = est(arrays["rgb"][i], arrays["rgb_ref"], float(arrays["mm_per_px"]))
-                assert slips["frame"][row] == direct["slip_state"]
+    for row, direct in _direct_estimates(est, root, config, 0, episode):
+        assert slips["frame"][row] == direct["slip_state"]
     with pytest.raises(ConfigError, match="slip_network"):
         EstimatorFamily("cnn", slip_network="markers")
     with pytest.raises(ConfigError, match="slip_network"):
