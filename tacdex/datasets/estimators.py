@@ -72,7 +72,7 @@ class PerceptionEstimator:
     def __init__(
         self, family: str = "opencv", use_markers: bool = False, slip_network: str | None = None
     ) -> None:
-        from tacdex.perception.cnn import load_estimator
+        from tacdex.perception.estimator import load_estimator
 
         self._estimator = load_estimator(family, slip_network)
         self.family = family
@@ -125,7 +125,7 @@ class EstimatorFamily:
     def __init__(
         self, family: str = "opencv", use_markers: bool = False, slip_network: str | None = None
     ) -> None:
-        from tacdex.perception.cnn.estimator import check_slip_network
+        from tacdex.perception.estimator import check_slip_network
 
         if family not in ESTIMATOR_FAMILIES:
             raise ConfigError("estimator", family, f"one of {list(ESTIMATOR_FAMILIES)}")

@@ -180,8 +180,7 @@ def _indentation_json(
 
 def cmd_estimate(args: argparse.Namespace) -> int:
     """Run ``tacdex estimate``."""
-    from tacdex.perception.cnn import load_estimator
-    from tacdex.perception.cnn.estimator import check_slip_network
+    from tacdex.perception.estimator import check_slip_network, load_estimator
     from tacdex.perception.io import read_image
 
     sources = [args.image is not None, args.sequence is not None, args.camera is not None]
@@ -346,7 +345,7 @@ def cmd_calibrate_indentation(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     """Run ``tacdex eval``."""
-    from tacdex.perception.cnn.estimator import check_slip_network
+    from tacdex.perception.estimator import check_slip_network
     from tacdex.perception.evaluation import evaluate
 
     if args.n < 1:

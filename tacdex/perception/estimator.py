@@ -7,7 +7,9 @@ returns an :class:`Estimate` (a dataclass with :meth:`Estimate.to_json`).
 
 :func:`estimate_frame` is the one-call, stateless form used per frame by the dataset
 pipeline; :class:`OpenCVEstimator` is stateful (marker tracking and slip history) for
-sequences: call :meth:`Estimator.reset` between episodes.
+sequences: call :meth:`Estimator.reset` between episodes. :func:`load_estimator` gives a
+fresh estimator of either family by name (the one call behind ``--estimator``); torch is
+imported only for the CNN family.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tacdex.errors import InputError
+from tacdex.errors import ConfigError, InputError
 from tacdex.perception.contact import ContactConfig, ContactDetector, ContactEstimate
 from tacdex.perception.io import reference_key, validate_inputs
 from tacdex.perception.markers import (
@@ -28,8 +30,17 @@ from tacdex.perception.markers import (
     detect_markers_with_mask,
     splat_discs,
 )
-from tacdex.perception.slip import SlipConfig, SlipDetector, SlipEstimate
+from tacdex.perception.slip import (
+    DEFAULT_SLIP_NETWORK,
+    SLIP_NETWORKS,
+    SlipConfig,
+    SlipDetector,
+    SlipEstimate,
+)
 from tacdex.sim.frame import TactileFrame
+
+#: the estimator families behind ``--estimator``
+ESTIMATOR_NAMES: tuple[str, ...] = ("opencv", "cnn")
 
 
 @dataclass
@@ -208,3 +219,31 @@ def estimate_frame(
     :class:`OpenCVEstimator` over the frames of an episode for slip.
     """
     return OpenCVEstimator().estimate_images(rgb, rgb_ref, mm_per_px, markers_px).to_json()
+
+
+def check_slip_network(family: str, network: str | None, field: str = "slip_network") -> None:
+    """Raise :class:`ConfigError` (naming ``field``) unless ``network`` is None or a slip
+    network of the OpenCV path (:data:`~tacdex.perception.slip.SLIP_NETWORKS`) with
+    ``family`` ``opencv``. ``frame`` passes with ``cnn`` too, where it changes nothing, as
+    it did while it was the default."""
+    if network is None:
+        return
+    if network not in SLIP_NETWORKS:
+        raise ConfigError(field, network, f"one of {list(SLIP_NETWORKS)}")
+    if family != "opencv" and network != "frame":
+        raise ConfigError(field, network, "only with --estimator opencv")
+
+
+def load_estimator(name: str, slip_network: str | None = None) -> Estimator:
+    """A fresh estimator of family ``name``: ``opencv`` or ``cnn`` (shipped weights);
+    ``slip_network`` picks the OpenCV path's slip network
+    (:attr:`~tacdex.perception.slip.SlipConfig.network`; None: its default). Only the CNN
+    family imports torch."""
+    check_slip_network(name, slip_network)
+    if name == "opencv":
+        return OpenCVEstimator(slip=SlipConfig(network=slip_network or DEFAULT_SLIP_NETWORK))
+    if name == "cnn":
+        from tacdex.perception.cnn.estimator import CNNEstimator
+
+        return CNNEstimator()
+    raise ConfigError("estimator", name, f"one of {list(ESTIMATOR_NAMES)}")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tacdex.perception.estimator import Estimator, OpenCVEstimator
+from tacdex.perception.estimator import Estimator, OpenCVEstimator, load_estimator
 from tacdex.perception.scenarios import render_case, render_clear, sample_cases
 from tacdex.sim.frame import SlipState, TactileFrame
 
@@ -140,7 +140,6 @@ def evaluate(
     path's slip network (``markers``, the default, or ``frame``, see
     :class:`~tacdex.perception.slip.SlipConfig`).
     """
-    from tacdex.perception.cnn import load_estimator
     from tacdex.perception.slip import DEFAULT_SLIP_NETWORK
 
     cases = sample_cases(seed, n, frames, approach_frames)

@@ -64,3 +64,20 @@ def test_eval_hard_cnn_reports_the_same_fields(capsys):
     ):
         assert key in out
     assert 0.0 <= out["slip_accuracy"] <= 1.0
+
+
+def test_the_opencv_family_does_not_import_torch():
+    """``tacdex estimate`` and every ``dataset process`` worker of the OpenCV family start
+    without torch (its import costs more than the OpenCV estimator's own start-up)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from tacdex.datasets.estimators import EstimatorFamily\n"
+        "from tacdex.perception.estimator import load_estimator\n"
+        "EstimatorFamily('opencv')(); load_estimator('opencv', 'frame')\n"
+        "print('torch' in sys.modules)\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert run.stdout.strip() == "False"

@@ -9,7 +9,8 @@
 - :mod:`~tacdex.perception.cnn.runtime` runs a loaded model for inference (ONNX Runtime,
   or TorchScript without it).
 
-torch is imported only when one of these is used.
+torch is imported only when one of these is used (:func:`load_estimator` imports it for
+the ``cnn`` family only).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ def load_estimator(name: str, slip_network: str | None = None) -> Any:
 
     Raises :class:`tacdex.errors.ConfigError` for another name.
     """
-    from tacdex.perception.cnn.estimator import load_estimator as _load
+    from tacdex.perception.estimator import load_estimator as _load
 
     return _load(name, slip_network)
 

@@ -20,8 +20,9 @@ norm folded, see :mod:`tacdex.perception.cnn.runtime`). Batches of frames
 (:meth:`CNNEstimator.estimate_contacts`, :meth:`CNNEstimator.estimate_sequence`, the
 ``dataset process`` path) run the models over the whole batch at once.
 
-:func:`load_estimator` picks a family by name (``opencv`` or ``cnn``), as the
-``--estimator`` flag of ``tacdex estimate`` / ``eval`` / ``dataset process`` does.
+:func:`~tacdex.perception.estimator.load_estimator` (re-exported here) picks a family by
+name (``opencv`` or ``cnn``), as the ``--estimator`` flag of ``tacdex estimate`` / ``eval`` /
+``dataset process`` does; it imports this module, and torch, only for ``cnn``.
 """
 
 from __future__ import annotations
@@ -53,7 +54,13 @@ from tacdex.perception.cnn.refine import LineRefiner
 from tacdex.perception.cnn.runtime import compile_model
 from tacdex.perception.cnn.slip_temporal import TemporalSlip
 from tacdex.perception.contact import ContactEstimate, EllipseEstimate, LineEstimate
-from tacdex.perception.estimator import Estimate, Estimator
+from tacdex.perception.estimator import (  # noqa: F401 - load_estimator & co. re-exported
+    ESTIMATOR_NAMES,
+    Estimate,
+    Estimator,
+    check_slip_network,
+    load_estimator,
+)
 from tacdex.perception.io import reference_key, validate_inputs, validate_mm_per_px, validate_pair
 from tacdex.perception.markers import MarkerTrack, MarkerTracker, detect_markers
 from tacdex.perception.slip import SlipEstimate
@@ -64,7 +71,6 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SHIPPED = {"contact": WEIGHTS_DIR / "contact.pt", "slip": WEIGHTS_DIR / "slip.pt"}
 #: the shipped temporal slip head (``python -m tacdex.perception.cnn.slip_temporal_fit``)
 TEMPORAL_PATH = WEIGHTS_DIR / "slip_temporal.npz"
-ESTIMATOR_NAMES: tuple[str, ...] = ("opencv", "cnn")
 _MASK_SCALE = 2
 #: default per-frame switch probability of the slip-state filter (1: no filtering; see
 #: CNNEstimator)
@@ -80,36 +86,6 @@ SLIP_CLASS_WEIGHTS = (1.0, 1.0, 2.0, 0.5)
 #: the best contact-type accuracy over both: under ``--hard`` 0.786 -> 0.827 (line contacts
 #: called patches, 12 % -> 1 %), as rendered 0.841 -> 0.839
 CONTACT_TYPE_BIAS = (0.0, 0.0, 1.0, 0.0)
-
-
-def check_slip_network(family: str, network: str | None, field: str = "slip_network") -> None:
-    """Raise :class:`ConfigError` (naming ``field``) unless ``network`` is None or a slip
-    network of the OpenCV path (:data:`~tacdex.perception.slip.SLIP_NETWORKS`) with
-    ``family`` ``opencv``. ``frame`` passes with ``cnn`` too, where it changes nothing, as
-    it did while it was the default."""
-    from tacdex.perception.slip import SLIP_NETWORKS
-
-    if network is None:
-        return
-    if network not in SLIP_NETWORKS:
-        raise ConfigError(field, network, f"one of {list(SLIP_NETWORKS)}")
-    if family != "opencv" and network != "frame":
-        raise ConfigError(field, network, "only with --estimator opencv")
-
-
-def load_estimator(name: str, slip_network: str | None = None) -> Estimator:
-    """A fresh estimator of family ``name``: ``opencv`` or ``cnn`` (shipped weights);
-    ``slip_network`` picks the OpenCV path's slip network
-    (:attr:`~tacdex.perception.slip.SlipConfig.network`; None: its default)."""
-    check_slip_network(name, slip_network)
-    if name == "opencv":
-        from tacdex.perception.estimator import OpenCVEstimator
-        from tacdex.perception.slip import DEFAULT_SLIP_NETWORK, SlipConfig
-
-        return OpenCVEstimator(slip=SlipConfig(network=slip_network or DEFAULT_SLIP_NETWORK))
-    if name == "cnn":
-        return CNNEstimator()
-    raise ConfigError("estimator", name, f"one of {list(ESTIMATOR_NAMES)}")
 
 
 def _region_mask(
