@@ -239,11 +239,11 @@ def load_estimator(name: str, slip_network: str | None = None) -> Estimator:
     ``slip_network`` picks the OpenCV path's slip network
     (:attr:`~tacdex.perception.slip.SlipConfig.network`; None: its default). Only the CNN
     family imports torch."""
+    if name not in ESTIMATOR_NAMES:
+        raise ConfigError("estimator", name, f"one of {list(ESTIMATOR_NAMES)}")
     check_slip_network(name, slip_network)
     if name == "opencv":
         return OpenCVEstimator(slip=SlipConfig(network=slip_network or DEFAULT_SLIP_NETWORK))
-    if name == "cnn":
-        from tacdex.perception.cnn.estimator import CNNEstimator
+    from tacdex.perception.cnn.estimator import CNNEstimator
 
-        return CNNEstimator()
-    raise ConfigError("estimator", name, f"one of {list(ESTIMATOR_NAMES)}")
+    return CNNEstimator()
