@@ -37,10 +37,9 @@ import torch
 
 from tacdex.perception.cnn.augment import harden_episode
 from tacdex.perception.cnn.estimator import CNNEstimator
-from tacdex.perception.estimator import OpenCVEstimator
+from tacdex.perception.estimator import load_estimator
 from tacdex.perception.evaluation import CLEAR_FRAMES, false_contacts, line_errors
 from tacdex.perception.scenarios import render_case, render_clear, sample_cases
-from tacdex.perception.slip import DEFAULT_SLIP_NETWORK, SlipConfig
 from tacdex.sim.frame import SlipState, TactileFrame
 
 
@@ -198,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     cnn = CNNEstimator()
     raw_lines = CNNEstimator(verify_lines=False)
     for name, eps in (("normal", normal), ("hard", hard)):
-        opencv = OpenCVEstimator(slip=SlipConfig(network=args.slip_network or DEFAULT_SLIP_NETWORK))
+        opencv = load_estimator("opencv", args.slip_network)
         (o, o_ang), (c, c_ang) = run(opencv, eps), run(cnn, eps)
         r, r_ang = run(raw_lines, eps)
         res = {"opencv": o, "cnn": c}

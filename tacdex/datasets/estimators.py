@@ -137,9 +137,9 @@ class EstimatorFamily:
     def slip_network_used(self) -> str | None:
         """The OpenCV family's slip network as it runs (its default when none was given);
         None for the CNN family."""
-        from tacdex.perception.slip import DEFAULT_SLIP_NETWORK
+        from tacdex.perception.estimator import slip_network_used
 
-        return (self.slip_network or DEFAULT_SLIP_NETWORK) if self.family == "opencv" else None
+        return slip_network_used(self.family, self.slip_network)
 
     def __call__(self) -> PerceptionEstimator:
         """A fresh estimator of this family."""

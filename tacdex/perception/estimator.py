@@ -234,6 +234,13 @@ def check_slip_network(family: str, network: str | None, field: str = "slip_netw
         raise ConfigError(field, network, "only with --estimator opencv")
 
 
+def slip_network_used(family: str, network: str | None) -> str | None:
+    """The slip network family ``family`` runs when asked for ``network``: the OpenCV
+    path's (``network``, or :data:`~tacdex.perception.slip.DEFAULT_SLIP_NETWORK` when
+    None); None for the CNN family, which has its own slip model."""
+    return (network or DEFAULT_SLIP_NETWORK) if family == "opencv" else None
+
+
 def load_estimator(name: str, slip_network: str | None = None) -> Estimator:
     """A fresh estimator of family ``name``: ``opencv`` or ``cnn`` (shipped weights);
     ``slip_network`` picks the OpenCV path's slip network
@@ -243,7 +250,7 @@ def load_estimator(name: str, slip_network: str | None = None) -> Estimator:
         raise ConfigError("estimator", name, f"one of {list(ESTIMATOR_NAMES)}")
     check_slip_network(name, slip_network)
     if name == "opencv":
-        return OpenCVEstimator(slip=SlipConfig(network=slip_network or DEFAULT_SLIP_NETWORK))
+        return OpenCVEstimator(slip=SlipConfig(network=slip_network_used(name, slip_network)))
     from tacdex.perception.cnn.estimator import CNNEstimator
 
     return CNNEstimator()

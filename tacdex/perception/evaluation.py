@@ -18,7 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from tacdex.perception.estimator import Estimator, OpenCVEstimator, load_estimator
+from tacdex.perception.estimator import (
+    Estimator,
+    OpenCVEstimator,
+    load_estimator,
+    slip_network_used,
+)
 from tacdex.perception.scenarios import render_case, render_clear, sample_cases
 from tacdex.sim.frame import SlipState, TactileFrame
 
@@ -140,8 +145,6 @@ def evaluate(
     path's slip network (``markers``, the default, or ``frame``, see
     :class:`~tacdex.perception.slip.SlipConfig`).
     """
-    from tacdex.perception.slip import DEFAULT_SLIP_NETWORK
-
     cases = sample_cases(seed, n, frames, approach_frames)
     acc = _Acc()
     est = load_estimator(estimator, slip_network)
@@ -163,7 +166,7 @@ def evaluate(
     total = int(conf.sum())
     out: dict[str, object] = {
         "estimator": estimator,
-        "slip_network": (slip_network or DEFAULT_SLIP_NETWORK) if estimator == "opencv" else None,
+        "slip_network": slip_network_used(estimator, slip_network),
         "hard": hard,
         "seed": seed,
         "episodes": n,
