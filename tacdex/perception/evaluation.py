@@ -132,14 +132,16 @@ def evaluate(
     frames: int = 30,
     approach_frames: int = 6,
     report: str | Path | None = None,
-    estimator: str = "opencv",
+    estimator: str | Estimator = "opencv",
     hard: bool = False,
     slip_network: str | None = None,
 ) -> dict[str, object]:
     """Render ``n`` held-out episodes from ``seed``, run the estimators, return the metrics.
 
     The returned dict holds the ``tacdex eval --json`` fields; ``report`` writes a PNG.
-    ``estimator`` picks the family (``opencv`` or ``cnn``); ``hard`` applies the hardest
+    ``estimator`` picks the family (``opencv`` or ``cnn``), or is an estimator to run
+    (e.g. a :class:`~tacdex.perception.cnn.estimator.CNNEstimator` of other checkpoints;
+    ``slip_network`` is then the estimator's own); ``hard`` applies the hardest
     image randomisation (strong noise, uneven light, blur, JPEG, painted-out markers) to
     every rendered frame, drawn from the same seed. ``slip_network`` picks the OpenCV
     path's slip network (``markers``, the default, or ``frame``, see
@@ -147,7 +149,12 @@ def evaluate(
     """
     cases = sample_cases(seed, n, frames, approach_frames)
     acc = _Acc()
-    est = load_estimator(estimator, slip_network)
+    if isinstance(estimator, str):
+        est = load_estimator(estimator, slip_network)
+    else:
+        est, estimator = estimator, estimator.name
+        slip_cfg = getattr(getattr(est, "slip", None), "config", None)
+        slip_network = getattr(slip_cfg, "network", None)
     keep: list[list[TactileFrame]] = []
     for i, case in enumerate(cases):
         fr = render_case(case)

@@ -83,6 +83,9 @@ def test_sequence_path_matches_frame_by_frame(cnn, box_edge_slide):
     assert [e.t_s for e in seq] == [f.t_s for f in part]
     for a, b in zip(seq, one, strict=True):
         assert a.contact.contact == b.contact.contact
+        # the same slip model inputs (image and tracked marker flow) on both paths
+        if b.slip.probabilities is not None:
+            assert np.allclose(a.slip.probabilities, b.slip.probabilities, atol=1e-5)
         if b.contact.line is not None:
             assert abs(a.contact.line.angle_rad - b.contact.line.angle_rad) < 1e-4
             assert abs(a.contact.line.offset_m - b.contact.line.offset_m) < 1e-6
@@ -254,3 +257,29 @@ def test_slip_probabilities_replay_to_the_reported_states(cnn, box_edge_slide):
         replayed.append(prev)
         reported.append(int(e.slip.state))
     assert len(reported) >= 10 and len(set(reported)) >= 2 and replayed == reported
+
+
+def test_a_marker_flow_slip_checkpoint_tracks_the_markers(cnn, tmp_path, box_edge_slide):
+    """A slip model trained with the markers' flow (``train slip --marker-flow``) makes the
+    estimator track them; the frame-by-frame and batched paths give it the same inputs. The
+    shipped (image-channel) model needs no tracking."""
+    import torch
+
+    from tacdex.perception.cnn.checkpoint import save_checkpoint
+    from tacdex.perception.cnn.models import SlipCNN
+
+    _, frames = box_edge_slide
+    torch.manual_seed(3)
+    path = save_checkpoint(SlipCNN(flow=1).eval(), tmp_path / "slip_flow.pt")
+    est = CNNEstimator(slip_path=path, temporal=False)
+    assert est._flow is not None and cnn._flow is None
+    part = frames[18:32]  # into the slide: the markers move
+    est.reset()
+    one = [est.estimate(f) for f in part]
+    assert est._flow.active and np.abs(est._hist[-1][2:4]).max() > 0.05  # pitches moved
+    seq = est.estimate_sequence([f.rgb for f in part], part[0].rgb_ref, part[0].mm_per_px)
+    assert [e.slip.state for e in seq] == [e.slip.state for e in one]
+    for a, b in zip(seq, one, strict=True):
+        if b.slip.probabilities is not None:
+            assert np.allclose(a.slip.probabilities, b.slip.probabilities, atol=1e-5)
+    assert sum(b.slip.probabilities is not None for b in one) >= 10

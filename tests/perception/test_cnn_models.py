@@ -19,6 +19,7 @@ from tacdex.perception.cnn.models import (
     build_model,
     n_parameters,
 )
+from tacdex.perception.cnn.preprocess import SLIP_CHANNELS, SLIP_FLOW_INPUT_CHANNELS
 
 
 @pytest.mark.parametrize(
@@ -112,3 +113,24 @@ def test_checkpoint_kind_version_and_damage(tmp_path, monkeypatch):
         load_checkpoint(tmp_path / "empty.pt")
     with pytest.raises(InputError, match="not found"):
         load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_slip_checkpoints_with_and_without_the_flow_channels(tmp_path):
+    """A marker-flow slip model round-trips; one saved before the option (no ``flow`` in its
+    config) loads as the image-channel model it is."""
+    torch.manual_seed(2)
+    flow = SlipCNN(flow=1).eval()
+    assert flow.channels == SLIP_FLOW_INPUT_CHANNELS > SlipCNN().channels == SLIP_CHANNELS
+    loaded, meta = load_checkpoint(save_checkpoint(flow, tmp_path / "flow.pt"), "slip")
+    assert loaded.flow and meta["input"]["channels"] == SLIP_FLOW_INPUT_CHANNELS
+    x = torch.randn(2, SLIP_FLOW_INPUT_CHANNELS, SlipCNN.size, SlipCNN.size)
+    with torch.inference_mode():
+        assert torch.equal(loaded(x), flow(x))
+    with pytest.raises(InputError, match=rf"\(B, {SLIP_FLOW_INPUT_CHANNELS}, "):
+        loaded(x[:, :SLIP_CHANNELS])
+    old = SlipCNN().eval()
+    old.config = {k: v for k, v in old.config.items() if k != "flow"}  # as written then
+    loaded, meta = load_checkpoint(save_checkpoint(old, tmp_path / "old.pt"), "slip")
+    assert not loaded.flow and meta["input"]["channels"] == SLIP_CHANNELS
+    with pytest.raises(ConfigError, match="flow"):
+        SlipCNN(flow=2)

@@ -14,7 +14,7 @@ from tacdex.perception.cnn.preprocess import (
     CLIP,
     CONTACT_CHANNELS,
     CONTACT_SIZE,
-    SLIP_CHANNELS,
+    SLIP_IMAGE_CHANNELS,
     SLIP_SIZE,
     canvas_to_m,
     contact_input,
@@ -104,7 +104,8 @@ def test_slip_input_and_rotation(box_edge_slide):
     feats = slip_frame_features(f.rgb, f.rgb_ref)
     assert feats.shape == (2, SLIP_SIZE, SLIP_SIZE) and feats.dtype == np.float32
     x = slip_input([feats] * (CLIP - 1))  # short history is padded: no change yet
-    assert x.shape == (SLIP_CHANNELS, SLIP_SIZE, SLIP_SIZE) and x.dtype == np.float32
+    # the image channels alone (the flow channels: tests/perception/test_cnn_flow.py)
+    assert x.shape == (SLIP_IMAGE_CHANNELS, SLIP_SIZE, SLIP_SIZE) and x.dtype == np.float32
     assert np.abs(x[1:-1]).max() == 0.0
     # the sliding box moves the markers and the imprint: the newest change channel sees it,
     # inside the contact and not far from it

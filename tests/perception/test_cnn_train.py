@@ -142,8 +142,19 @@ def test_bad_training_input(tmp_path):
     assert sorted(train + val) == list(range(20)) and len(val) == 2
 
 
+@pytest.fixture(scope="module")
+def ddp_dataset(tmp_path_factory):
+    """Twenty tiny episodes: two held out for validation, one for each rank."""
+    import dataclasses
+
+    root = tmp_path_factory.mktemp("cnn_ddp") / "data"
+    generate_dataset(root, dataclasses.replace(TINY, episodes=20), workers=1, progress=False)
+    return root
+
+
 @pytest.mark.slow
-def test_torchrun_two_processes(tiny_dataset, tmp_path):
+def test_torchrun_two_processes(ddp_dataset, tmp_path):
+    tiny_dataset = ddp_dataset
     out = tmp_path / "ddp.pt"
     # torchrun's own module, so the test never depends on what is on PATH
     cmd = [
@@ -178,3 +189,16 @@ def test_torchrun_two_processes(tiny_dataset, tmp_path):
     assert report["world_size"] == 2 and report["epochs_run"] == 2
     model, _ = load_checkpoint(out, "contact")
     assert sum(p.numel() for p in model.parameters()) == report["n_parameters"]
+    # the report's validation metrics are those of the whole validation split (both ranks'
+    # episodes), as one process evaluating the saved model finds them
+    from tacdex.perception.cnn.data import DatasetEpisodes, EpisodeSamples
+    from tacdex.perception.cnn.train import _evaluate
+
+    n = report["episodes"]["train"] + report["episodes"]["validation"]
+    _, val = split_episodes(n, 0.1, 4)
+    assert len(val) == 2  # one per rank: the gathering is exercised
+    data = EpisodeSamples(DatasetEpisodes(tiny_dataset, indices=val), val, "contact", 5, None)
+    metrics = _evaluate(model, data, "contact")[2]
+    assert metrics and set(metrics) == set(report["validation"])
+    for k, v in metrics.items():
+        assert abs(v - report["validation"][k]) < 1e-4, k

@@ -65,6 +65,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="contact: share of samples that are the sensor without contact, its reference "
         "imaged again (AugmentConfig.clear_prob; default 0)",
     )
+    p.add_argument(
+        "--marker-flow",
+        action="store_true",
+        help="slip: also read the tracked markers' flow (the estimator then tracks the "
+        "markers on every frame); default: the image channels alone",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar or epoch lines")
     p.add_argument("--json", action="store_true", help="print the training report as JSON")
     p.set_defaults(func=run_train)
@@ -92,6 +98,7 @@ def run_train(args: argparse.Namespace) -> int:
         threads=args.threads,
         augment=None if args.no_augment else AugmentConfig(clear_prob=args.clear_prob),
         max_episodes=args.max_episodes,
+        marker_flow=args.marker_flow,
     )
     out = Path(args.out or f"{args.kind}.pt")
     report = train_model(config, data, out, progress=not args.quiet)

@@ -26,9 +26,12 @@ import torch
 
 from tacdex.errors import DatasetError
 from tacdex.perception.cnn.augment import AugmentConfig, draw_augment
+from tacdex.perception.cnn.flow import MarkerFlow
 from tacdex.perception.cnn.preprocess import (
     CLIP,
     CONTACT_SIZE,
+    SLIP_FLOW_INPUT_CHANNELS,
+    SLIP_VECTOR_CHANNELS,
     Preprocessor,
     canvas_to_m,
     line_labels,
@@ -224,6 +227,9 @@ class EpisodeSamples(torch.utils.data.Dataset):
             validation samples (``augment=None``) use every frame.
         rot_prob: probability of a random quarter turn of a sample (tensor and labels);
             slip samples are also mirrored with probability 1/2.
+        flow: slip samples with the marker-flow channels (markers tracked on the
+            augmented frames, as the estimator tracks them), for ``SlipCNN(flow=1)``;
+            False (default): the image channels alone.
     """
 
     def __init__(
@@ -235,8 +241,10 @@ class EpisodeSamples(torch.utils.data.Dataset):
         augment: AugmentConfig | None = None,
         frames_per_episode: int = 8,
         rot_prob: float = 0.3,
+        flow: bool = False,
     ) -> None:
         self.source, self.indices, self.kind = source, list(indices), kind
+        self.flow = bool(flow)
         self.seed, self.augment = int(seed), augment
         self.frames_per_episode, self.rot_prob = int(frames_per_episode), float(rot_prob)
         self.epoch = 0
@@ -301,14 +309,24 @@ class EpisodeSamples(torch.utils.data.Dataset):
                 ),
             }
         need = sorted({int(j) for t in ts for j in range(max(0, t - CLIP + 1), t + 1)})
-        feats = {t: pre.inputs(frame(t))[1] for t in need}
+        if self.flow:  # the tracker follows every frame up to the last one needed
+            flow = MarkerFlow(CONTACT_SIZE)
+            flow.set_reference(ref, pre.canvas_points)
+            feats = {}
+            for t in range(need[-1] + 1):
+                img = frame(t)
+                f = flow.features(img)
+                if t in need:
+                    feats[t] = np.concatenate([pre.inputs(img)[1], f])
+        else:
+            feats = {t: pre.inputs(frame(t))[1] for t in need}
         xs = [slip_input([feats[j] for j in range(max(0, t - CLIP + 1), t + 1)]) for t in ts]
         x = np.stack(xs)
         if aug is not None:
             if rng.random() < self.rot_prob:
                 x = rotate_slip_tensor(x, int(rng.integers(1, 4)))
-            if rng.random() < 0.5:  # a mirrored gel: slip looks the same in grey
-                x = x[:, :, :, ::-1]
+            if rng.random() < 0.5:  # a mirrored gel: slip looks the same
+                x = mirror_slip_tensor(x)
         y = ep["slip_state"][ts]
         return {"x": torch.from_numpy(np.ascontiguousarray(x)), "y": torch.from_numpy(y)}
 
@@ -325,8 +343,29 @@ def _pitch(ref_px: np.ndarray) -> float:
 
 
 def rotate_slip_tensor(x: np.ndarray, k: int) -> np.ndarray:
-    """Quarter-turn a slip input batch (N, C, S, S): every channel is a scalar image."""
-    return np.rot90(x, k, axes=(2, 3)).copy()
+    """Quarter-turn a slip input batch (N, C, S, S) as ``np.rot90`` turns its images.
+
+    The image channels are scalar images; the marker-flow channels' (u, v) pairs
+    (:data:`~tacdex.perception.cnn.preprocess.SLIP_VECTOR_CHANNELS`) are vectors, which a
+    quarter turn maps to (v, -u).
+    """
+    out = np.rot90(x, k, axes=(2, 3)).copy()
+    if x.shape[1] == SLIP_FLOW_INPUT_CHANNELS:
+        for _ in range(k % 4):
+            for cu, cv in SLIP_VECTOR_CHANNELS:
+                u = out[:, cu].copy()
+                out[:, cu] = out[:, cv]
+                out[:, cv] = -u
+    return out
+
+
+def mirror_slip_tensor(x: np.ndarray) -> np.ndarray:
+    """Mirror a slip input batch (N, C, S, S) left to right (u -> -u of the flow vectors)."""
+    out = np.ascontiguousarray(x[:, :, :, ::-1])
+    if x.shape[1] == SLIP_FLOW_INPUT_CHANNELS:
+        for cu, _ in SLIP_VECTOR_CHANNELS:
+            out[:, cu] *= -1.0
+    return out
 
 
 def collate(items: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:

@@ -8,10 +8,11 @@ contact region (:attr:`ContactEstimate.mask`) is drawn from that geometry (a rec
 along the line, or a disc of the predicted area), not segmented; a line is sharpened on
 the image by :mod:`tacdex.perception.cnn.refine` and reported only when the image confirms
 it (``verify_lines``: else the contact stays a line contact without a ``line``). The slip
-model reads the grey differences of the last ``CLIP`` frames; no marker detection runs
-(markers passed in as ``markers_px`` are matched to the reference grid and returned, but
-not needed). Call
-:meth:`CNNEstimator.reset` between sequences.
+model reads the grey differences of the last ``CLIP`` frames; no marker detection runs for
+it, unless it was trained with the markers' flow (``tacdex train slip --marker-flow``): the
+estimator then tracks the markers on the half-resolution frames itself
+(:mod:`tacdex.perception.cnn.flow`). Markers passed in as ``markers_px`` are matched to the
+reference grid and returned. Call :meth:`CNNEstimator.reset` between sequences.
 
 Speed: both images are reduced once per frame (:func:`~tacdex.perception.cnn.preprocess.halve`
 feeds the refinement and the model canvas), the reference once per sensor, and the models
@@ -38,6 +39,7 @@ import torch
 
 from tacdex.errors import ConfigError, InputError
 from tacdex.perception.cnn.checkpoint import load_checkpoint
+from tacdex.perception.cnn.flow import MarkerFlow
 from tacdex.perception.cnn.losses import split_contact
 from tacdex.perception.cnn.models import CONTACT_TYPES
 from tacdex.perception.cnn.preprocess import (
@@ -183,6 +185,8 @@ class CNNEstimator(Estimator):
         self.refiner = LineRefiner() if refine else None
         self.verify_lines = bool(verify_lines)
         self.pre = Preprocessor(CONTACT_SIZE)
+        # the slip model's marker-flow channels, tracked on the half-resolution frames
+        self._flow = MarkerFlow(CONTACT_SIZE, min_markers) if self.slip_model.flow else None
         self._tracker: MarkerTracker | None = None
         self._ref_key: tuple | None = None
         self._ref_half: np.ndarray | None = None
@@ -200,6 +204,8 @@ class CNNEstimator(Estimator):
         """Forget the slip clip, the slip filter's belief (and marker motion)."""
         if self._tracker is not None:
             self._tracker.reset()
+        if self._flow is not None:
+            self._flow.reset()
         self._hist.clear()
         self._belief = None
         if self._temporal is not None:
@@ -217,11 +223,13 @@ class CNNEstimator(Estimator):
     def _reference(self, rgb_ref: np.ndarray) -> np.ndarray:
         """Prepare a (validated) reference once; returns it at half resolution."""
         key = reference_key(rgb_ref)
+        self.pre.set_reference(rgb_ref)
         if key != self._half_key or self._ref_half is None:
             self._ref_half = halve(rgb_ref) if min(rgb_ref.shape[:2]) >= 64 else rgb_ref
             self._half_key = key
             self._hist.clear()
-        self.pre.set_reference(rgb_ref)
+            if self._flow is not None:
+                self._flow.set_reference(self._ref_half, self.pre.canvas_points)
         return self._ref_half
 
     def _half(self, rgb: np.ndarray) -> np.ndarray:
@@ -387,6 +395,8 @@ class CNNEstimator(Estimator):
         ref_half = self._reference(rgb_ref)
         half = self._half(rgb)
         x, feats = self.pre.inputs(half)
+        if self._flow is not None:
+            feats = np.concatenate([feats, self._flow.features(half)])
         t1 = time.perf_counter()
         out = self.contact_outputs(x[None])[0]
         contact = self._refined(
@@ -417,22 +427,32 @@ class CNNEstimator(Estimator):
         return Estimate(contact, slip, track, lat, float(t_s))
 
     def _batch_inputs(
-        self, rgbs: np.ndarray | list[np.ndarray], rgb_ref: np.ndarray
+        self, rgbs: np.ndarray | list[np.ndarray], rgb_ref: np.ndarray, flow: bool
     ) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
+        """Frames, their halves, the reference's, contact inputs and per-frame slip
+        features (with the marker flow when ``flow``: tracked from the reference on)."""
         frames = [validate_pair(f, rgb_ref)[0] for f in rgbs]
         ref_half = self._reference(validate_pair(rgb_ref, rgb_ref)[1])
         halves = [self._half(f) for f in frames]
         S = self.pre.size
+        tracker = self._flow.fork() if flow and self._flow is not None else None
         xs = np.empty((len(frames), 4, S, S), np.float32)
-        feats = np.empty((len(frames), 2, S, S), np.float32)
+        feats = np.empty((len(frames), 2 if tracker is None else 5, S, S), np.float32)
         for i, h in enumerate(halves):
-            xs[i], feats[i] = self.pre.inputs(h)
+            xs[i], feats[i, :2] = self.pre.inputs(h)
+            if tracker is not None:
+                feats[i, 2:] = tracker.features(h)
         return frames, halves, ref_half, xs, feats
 
     def _contacts(
-        self, rgbs: np.ndarray | list[np.ndarray], rgb_ref: np.ndarray, mm_per_px: float, batch: int
+        self,
+        rgbs: np.ndarray | list[np.ndarray],
+        rgb_ref: np.ndarray,
+        mm_per_px: float,
+        batch: int,
+        flow: bool = False,
     ) -> tuple[list[ContactEstimate], np.ndarray]:
-        frames, halves, ref_half, xs, feats = self._batch_inputs(rgbs, rgb_ref)
+        frames, halves, ref_half, xs, feats = self._batch_inputs(rgbs, rgb_ref, flow)
         ref = validate_pair(rgb_ref, rgb_ref)[1]
         outs = torch.cat(
             [self.contact_outputs(xs[i : i + batch]) for i in range(0, len(xs), batch)]
@@ -469,7 +489,7 @@ class CNNEstimator(Estimator):
 
         The same results as :meth:`estimate_images` frame by frame after :meth:`reset`
         (contact and slip), but both models run over the batch at once; the estimator's
-        own sequence state (slip clip and filter) is not used.
+        own sequence state (slip clip, filter and marker tracking) is not used.
         """
         mm_per_px = validate_mm_per_px(mm_per_px)
         n = len(rgbs)
@@ -477,7 +497,7 @@ class CNNEstimator(Estimator):
             return []
         times = np.zeros(n) if t_s is None else np.asarray(t_s, np.float64).reshape(n)
         t0 = time.perf_counter()
-        contacts, feats = self._contacts(rgbs, rgb_ref, mm_per_px, batch)
+        contacts, feats = self._contacts(rgbs, rgb_ref, mm_per_px, batch, flow=True)
         t1 = time.perf_counter()
         clips, rows, hist = [], [], []
         for i, c in enumerate(contacts):

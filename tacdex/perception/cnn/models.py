@@ -10,7 +10,8 @@ length: canvas units, see ``preprocess.line_labels``), centroid (x, y) and log a
 (canvas units), then one log-variance per regressed value (a Gaussian likelihood head:
 ``exp(logvar / 2)`` is the predicted 1-sigma uncertainty).
 
-SlipCNN output (B, 4): logits of none / stick / partial / gross.
+SlipCNN output (B, 4): logits of none / stick / partial / gross. Its input is the clip's image
+channels, and the tracked markers' flow channels too for ``SlipCNN(flow=1)``.
 """
 
 from __future__ import annotations
@@ -18,11 +19,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from tacdex.errors import InputError
+from tacdex.errors import ConfigError, InputError
 from tacdex.perception.cnn.preprocess import (
     CONTACT_CHANNELS,
     CONTACT_SIZE,
     SLIP_CHANNELS,
+    SLIP_FLOW_INPUT_CHANNELS,
     SLIP_SIZE,
 )
 from tacdex.perception.contact import CONTACT_TYPES  # the type outputs, in this order
@@ -115,19 +117,25 @@ class ContactCNN(nn.Module):
 class SlipCNN(nn.Module):
     """Slip state (none / stick / partial / gross) from a short clip.
 
-    Input: (B, 6, 80, 80) from :func:`~tacdex.perception.cnn.preprocess.slip_input`.
-    Four stride-2 convolutions to 5 x 5 cells, then mean and max pooling over the cells
-    (slip shows anywhere in the contact: the same evidence counts wherever it lies) and a
-    small fully connected head. About 7 M multiply-adds per frame.
+    Input: (B, 6, 80, 80) from :func:`~tacdex.perception.cnn.preprocess.slip_input`, the
+    clip's image channels; with ``flow=1``, (B, 17, 80, 80), the image and the tracked
+    markers' flow channels. Four stride-2 convolutions to 5 x 5 cells, then mean and max
+    pooling over the cells (slip shows anywhere in the contact: the same evidence counts
+    wherever it lies) and a small fully connected head. About 7 M multiply-adds per frame
+    (9.5 M with the flow).
     """
 
     kind = "slip"
     channels = SLIP_CHANNELS
     size = SLIP_SIZE
 
-    def __init__(self, width: int = 16, hidden: int = 64) -> None:
+    def __init__(self, width: int = 16, hidden: int = 64, flow: int = 0) -> None:
         super().__init__()
-        self.config = {"width": int(width), "hidden": int(hidden)}
+        if flow not in (0, 1):
+            raise ConfigError("flow", flow, "0 (image channels only) or 1 (and marker flow)")
+        self.config = {"width": int(width), "hidden": int(hidden), "flow": int(flow)}
+        self.flow = bool(flow)
+        self.channels = SLIP_FLOW_INPUT_CHANNELS if flow else SLIP_CHANNELS
         w = width
         self.features = nn.Sequential(
             _block(self.channels, w, 2),  # 40
@@ -140,7 +148,7 @@ class SlipCNN(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 6, 80, 80) float -> (B, 4) slip-state logits."""
+        """(B, C, 80, 80) float (C = :attr:`channels`) -> (B, 4) slip-state logits."""
         check_input(x, self.channels, self.size, "SlipCNN")
         return self.head_forward(x.float())
 
@@ -155,8 +163,6 @@ MODEL_KINDS: dict[str, type[nn.Module]] = {"contact": ContactCNN, "slip": SlipCN
 
 def build_model(kind: str, **kwargs: int) -> nn.Module:
     """A fresh model of ``kind`` (``contact`` or ``slip``)."""
-    from tacdex.errors import ConfigError
-
     if kind not in MODEL_KINDS:
         raise ConfigError("kind", kind, f"one of {sorted(MODEL_KINDS)}")
     return MODEL_KINDS[kind](**kwargs)

@@ -18,7 +18,12 @@ Slip input (:func:`slip_input`, ``SLIP_CHANNELS`` x ``SLIP_SIZE``): the last ``C
 frames reduced to their grey normalised differences (:func:`slip_frame_features`): the
 current one, its changes over 1, 2, 4 and 8 frames (:data:`LAGS`: the moving markers and
 the moving contact show there, for fast and slow slides alike) and the valid-area
-channel. No marker detection is needed.
+channel (``SLIP_IMAGE_CHANNELS`` = ``SLIP_CHANNELS``, the shipped model's input; no marker
+detection is needed). A slip model trained with the marker flow (``tacdex train slip
+--marker-flow``, ``SlipCNN(flow=1)``) also reads the tracked markers' flow on the same
+canvas (``SLIP_FLOW_CHANNELS``, :mod:`~tacdex.perception.cnn.flow`): their displacement from
+the reference, its change per frame over the same lags, and the share of markers found
+(``SLIP_FLOW_INPUT_CHANNELS`` in all).
 
 :class:`Preprocessor` does the same with the reference reduced once (the estimator's
 per-frame path); :func:`contact_input` / :func:`slip_frame_features` are the stateless
@@ -44,9 +49,24 @@ SLIP_SIZE = CONTACT_SIZE
 #: frames of history the slip input reads (the current one and LAGS[-1] before it)
 LAGS: tuple[int, ...] = (1, 2, 4, 8)
 CLIP = LAGS[-1] + 1
-SLIP_CHANNELS = len(LAGS) + 2
+#: image channels of the slip input: the grey difference, its changes over LAGS, valid area
+SLIP_IMAGE_CHANNELS = len(LAGS) + 2
+#: channels of the (default, shipped) slip model's input: the image channels
+SLIP_CHANNELS = SLIP_IMAGE_CHANNELS
+#: marker-flow channels of the slip input (:mod:`~tacdex.perception.cnn.flow`): the
+#: displacement (u, v), its change per frame over each of LAGS (u, v), the share found
+SLIP_FLOW_CHANNELS = 2 + 2 * len(LAGS) + 1
+#: channels of a marker-flow slip model's input (``SlipCNN(flow=1)``): image and flow
+SLIP_FLOW_INPUT_CHANNELS = SLIP_IMAGE_CHANNELS + SLIP_FLOW_CHANNELS
+#: (u, v) channel pairs of the flow slip input: vectors, turned by a rotation
+SLIP_VECTOR_CHANNELS: tuple[tuple[int, int], ...] = tuple(
+    (SLIP_IMAGE_CHANNELS + 2 * i, SLIP_IMAGE_CHANNELS + 2 * i + 1) for i in range(len(LAGS) + 1)
+)
 #: gain of the changes of the grey difference over the LAGS in the slip input
 GREY_VEL_GAIN = 6.0
+#: gains of the marker displacement (pitches) and of its change per frame (pitches/frame)
+FLOW_GAIN = 3.0
+FLOW_RATE_GAIN = 15.0
 _CLIP_DIFF = 4.0
 
 
@@ -126,6 +146,19 @@ class Preprocessor:
         self._valid[self._slices] = 1.0
         self._key = key
 
+    def canvas_points(self, points_px: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """Canvas coordinates (column, row) of (N, 2) px (u, v) of an image of ``shape``.
+
+        ``shape`` (H, W) is that of the reference or of any exact halving of it (the image
+        :meth:`inputs` is given): it is reduced to the canvas as :func:`shrink` does.
+        """
+        fh, fw = self._fit
+        rows, cols = self._slices
+        p = np.asarray(points_px, np.float64).reshape(-1, 2)
+        u = (p[:, 0] + 0.5) * (fw / shape[1]) - 0.5 + cols.start
+        v = (p[:, 1] + 0.5) * (fh / shape[0]) - 0.5 + rows.start
+        return np.stack([u, v], axis=1)
+
     def difference(self, img: np.ndarray) -> np.ndarray:
         """Normalised colour difference (h, w, 3) of a (validated) frame of the reference.
 
@@ -173,26 +206,44 @@ def slip_frame_features(rgb: np.ndarray, rgb_ref: np.ndarray, size: int = SLIP_S
 
 
 def slip_input(features: list[np.ndarray]) -> np.ndarray:
-    """Slip-model input (``SLIP_CHANNELS``, S, S) from up to ``CLIP`` frames' features.
+    """Slip-model input (C, S, S) from up to ``CLIP`` frames' features.
 
-    ``features`` are per-frame features (:func:`slip_frame_features`), oldest first, the
-    last one the current frame. Channels: the current grey difference, its change over
-    each of :data:`LAGS` frames (x ``GREY_VEL_GAIN``; slow and fast slides both show), and
-    the valid area. A short history (the start of a sequence) is padded by repeating the
-    oldest frame.
+    ``features`` are per-frame features, oldest first, the last one the current frame:
+    (2, S, S) from :func:`slip_frame_features` give the ``SLIP_CHANNELS`` (image) input;
+    with the 3 :data:`~tacdex.perception.cnn.flow.FLOW_FEATURES` channels appended (5, S, S)
+    the ``SLIP_FLOW_INPUT_CHANNELS`` one. Channels: the current grey difference, its change
+    over each of :data:`LAGS` frames (x ``GREY_VEL_GAIN``; slow and fast slides both show),
+    the valid area; then the marker displacement (x ``FLOW_GAIN``, u and v), its change per
+    frame over each lag (x ``FLOW_RATE_GAIN``, u and v; over the frames there are, in a
+    short history) and the share of markers found. A short history (the start of a
+    sequence) is padded by repeating the oldest frame.
     """
     if not features:
         raise InputError("slip_input needs at least one frame's features")
     feats = list(features[-CLIP:])
     cur = feats[-1]
     S = cur.shape[-1]
-    out = np.empty((SLIP_CHANNELS, S, S), np.float32)
+    flow = cur.shape[0] == 5
+    if cur.shape[0] not in (2, 5) or any(f.shape != cur.shape for f in feats):
+        raise InputError(
+            f"slip_input needs per-frame features of one shape, (2, S, S) or (5, S, S), got "
+            f"{sorted({tuple(f.shape) for f in feats})}"
+        )
+    out = np.empty((SLIP_FLOW_INPUT_CHANNELS if flow else SLIP_IMAGE_CHANNELS, S, S), np.float32)
     out[0] = cur[0]
-    for i, lag in enumerate(LAGS, start=1):
-        past = feats[max(0, len(feats) - 1 - lag)]
+    pasts = [feats[max(0, len(feats) - 1 - lag)] for lag in LAGS]
+    for i, past in enumerate(pasts, start=1):
         np.subtract(cur[0], past[0], out=out[i])
         out[i] *= GREY_VEL_GAIN
-    out[-1] = cur[1]
+    out[SLIP_IMAGE_CHANNELS - 1] = cur[1]
+    if flow:
+        k = SLIP_IMAGE_CHANNELS
+        np.multiply(cur[2:4], FLOW_GAIN, out=out[k : k + 2])
+        for i, (lag, past) in enumerate(zip(LAGS, pasts, strict=True), start=1):
+            c = k + 2 * i
+            np.subtract(cur[2:4], past[2:4], out=out[c : c + 2])
+            out[c : c + 2] *= FLOW_RATE_GAIN / max(1, min(lag, len(feats) - 1))
+        out[-1] = cur[4]
     return out
 
 

@@ -13,7 +13,10 @@ count, ``torch.use_deterministic_algorithms``, every random draw from seeded gen
 augmentation seeded per (seed, epoch, episode)). Under ``torchrun --nproc_per_node N``
 (environment ``WORLD_SIZE`` > 1) it trains data-parallel with DDP over gloo: every rank
 takes its slice of each epoch's shuffled episodes, and validation losses are summed over
-ranks so every rank takes the same early-stopping decision; rank 0 writes the files.
+ranks so every rank takes the same early-stopping decision; rank 0 writes the files. Before
+validating, every rank takes rank 0's batch-norm statistics (the model rank 0 saves), and
+the validation metrics are computed over every rank's episodes together (outputs
+gathered), as one process finds them for the saved model.
 """
 
 from __future__ import annotations
@@ -55,6 +58,9 @@ class TrainConfig:
         threads: torch CPU threads (fixed, for determinism).
         augment: train-time randomisation; None trains on clean images.
         max_episodes: use at most this many episodes of the dataset (0 = all).
+        marker_flow: slip: read the tracked markers' flow beside the image channels
+            (``SlipCNN(flow=1)``); False (default, the shipped model): the image channels
+            alone, no marker tracking.
     """
 
     kind: str = "contact"
@@ -69,6 +75,7 @@ class TrainConfig:
     threads: int = 1
     augment: AugmentConfig | None = field(default_factory=AugmentConfig)
     max_episodes: int = 0
+    marker_flow: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in ("contact", "slip"):
@@ -146,8 +153,10 @@ def report_paths(out: str | os.PathLike) -> tuple[Path, Path]:
 
 
 def _evaluate(
-    model: torch.nn.Module, data: EpisodeSamples, kind: str
+    model: torch.nn.Module, data: EpisodeSamples, kind: str, world: int = 1
 ) -> tuple[float, int, dict[str, float]]:
+    """(loss sum, samples, metrics) over this rank's validation episodes; the metrics are
+    those of every rank's episodes together when ``world`` > 1 (outputs gathered)."""
     loss_fn = contact_loss if kind == "contact" else slip_loss
     model.eval()
     total, count, outs, batches = 0.0, 0, [], []
@@ -160,6 +169,13 @@ def _evaluate(
             count += n
             outs.append(out)
             batches.append({k: v for k, v in b.items() if k != "x"})
+    if world > 1:
+        import torch.distributed as dist
+
+        gathered: list[tuple[list, list]] = [([], []) for _ in range(world)]
+        dist.all_gather_object(gathered, (outs, batches))
+        outs = [o for g in gathered for o in g[0]]
+        batches = [b for g in gathered for b in g[1]]
     metrics = (
         (contact_metrics if kind == "contact" else slip_metrics)(outs, batches) if outs else {}
     )
@@ -199,12 +215,19 @@ def train_model(
         # a rank sees every training episode over the epochs (reshuffled), so it loads all
         source = DatasetEpisodes(data, indices=train_ids + my_val, progress=progress and rank == 0)
     t0 = time.perf_counter()
+    flow = config.marker_flow
     train_set = EpisodeSamples(
-        source, train_ids, config.kind, config.seed, config.augment, config.frames_per_episode
+        source,
+        train_ids,
+        config.kind,
+        config.seed,
+        config.augment,
+        config.frames_per_episode,
+        flow=flow,
     )
-    val_set = EpisodeSamples(source, my_val, config.kind, config.seed + 1, None)
+    val_set = EpisodeSamples(source, my_val, config.kind, config.seed + 1, None, flow=flow)
     torch.manual_seed(config.seed)
-    model = build_model(config.kind)
+    model = build_model(config.kind, **({"flow": int(flow)} if config.kind == "slip" else {}))
     net: torch.nn.Module = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model)
@@ -246,7 +269,13 @@ def train_model(
             total += float(loss.detach()) * len(batch["x"])
             count += len(batch["x"])
             bar.set_postfix(loss=f"{total / count:.4f}")
-        val_total, val_count, metrics = _evaluate(model, val_set, config.kind)
+        if world > 1:  # every rank evaluates the model rank 0 saves: its batch-norm
+            # running statistics (each rank updated its own in the epoch's last step)
+            import torch.distributed as dist
+
+            for buf in model.buffers():
+                dist.broadcast(buf, 0)
+        val_total, val_count, metrics = _evaluate(model, val_set, config.kind, world)
         sums = torch.tensor([total, count, val_total, val_count], dtype=torch.float64)
         if world > 1:
             import torch.distributed as dist

@@ -1,0 +1,83 @@
+"""A/B of CNN slip checkpoints: the shipped slip model against a candidate; prints JSON.
+
+For each model (the shipped ``slip.pt`` with its temporal head, and ``--slip`` with the head
+``--head``), runs the ``tacdex eval`` suite with the CNN estimator on the given seeds, as
+rendered and under ``--hard``, and reports the slip accuracy, the share of gross-slip
+events flagged early and the confusion matrix; with ``--data`` (the training dataset) also
+the models' validation metrics on the split ``tacdex train`` held out (``--seed`` of the
+training, default 0), each model alone (no temporal head).
+
+    python benchmarks/cnn_slip_models.py --slip SLIP.pt --head HEAD.npz \
+        [--seeds 1000] [--n 12] [--data data/cnn_train]
+
+Choose models on development seeds; the reported ones (0, 1, 2, 1000) are for figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import torch
+
+from tacdex.perception.cnn.estimator import SHIPPED, TEMPORAL_PATH, CNNEstimator
+from tacdex.perception.evaluation import evaluate
+from tacdex.perception.slip_fit import parse_seeds
+
+
+def validation(path: str, data: str, seed: int) -> dict[str, object]:
+    """A slip checkpoint alone on the validation episodes ``tacdex train`` held out."""
+    from tacdex.datasets.manifest import load_manifest
+    from tacdex.perception.cnn.checkpoint import load_checkpoint
+    from tacdex.perception.cnn.data import DatasetEpisodes, EpisodeSamples
+    from tacdex.perception.cnn.train import TrainConfig, _evaluate, split_episodes
+
+    n = sum(int(s["n_episodes"]) for s in load_manifest(data)["shards"])
+    _, val = split_episodes(n, TrainConfig().val_fraction, seed)
+    model, _ = load_checkpoint(path, "slip")
+    samples = EpisodeSamples(DatasetEpisodes(data, indices=val), val, "slip", seed + 1, None)
+    samples.flow = model.flow
+    total, count, metrics = _evaluate(model, samples, "slip")
+    return {"loss": total / max(count, 1), **metrics}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--slip", required=True, help="candidate slip checkpoint")
+    ap.add_argument("--head", required=True, help="its temporal head (slip_temporal_fit)")
+    ap.add_argument("--seeds", default="1000", help="eval seeds, A-B or A,B,...")
+    ap.add_argument("--n", type=int, default=12, help="episodes per seed")
+    ap.add_argument("--data", default=None, help="training dataset: validation metrics too")
+    ap.add_argument("--seed", type=int, default=0, help="the training's seed (its split)")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    models = {
+        "shipped": (str(SHIPPED["slip"]), str(TEMPORAL_PATH)),
+        "candidate": (args.slip, args.head),
+    }
+    out: dict[str, object] = {"seeds": args.seeds, "n": args.n}
+    for name, (slip, head) in models.items():
+        res: dict[str, object] = {"slip": slip, "head": head}
+        for seed in parse_seeds(args.seeds):
+            for hard in (False, True):
+                est = CNNEstimator(slip_path=slip, temporal=head)
+                r = evaluate(seed=seed, n=args.n, estimator=est, hard=hard)
+                res[f"seed{seed}{'_hard' if hard else ''}"] = {
+                    "slip_accuracy": r["slip_accuracy"],
+                    "fraction_detected_before_gross": r["slip_lead_ms"][
+                        "fraction_detected_before_gross"
+                    ],
+                    "slip_confusion": r["slip_confusion"]["rows_truth_cols_estimate"],
+                    "latency_ms_median": {k: v["median"] for k, v in r["latency_ms"].items()},
+                }
+        if args.data:
+            res["validation"] = validation(slip, args.data, args.seed)
+        out[name] = res
+    json.dump(out, sys.stdout, indent=1)
+    print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
