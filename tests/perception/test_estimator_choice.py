@@ -84,3 +84,18 @@ def test_the_opencv_family_does_not_import_torch():
     )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert run.stdout.strip() == "False"
+
+
+def test_eval_runs_an_estimator_given_as_an_instance():
+    """``evaluate(estimator=...)`` takes an estimator (other checkpoints, other settings) and
+    scores it as the family of that name is scored."""
+    from tacdex.perception.estimator import OpenCVEstimator
+    from tacdex.perception.evaluation import evaluate
+    from tacdex.perception.slip import SlipConfig
+
+    kw = dict(seed=5, n=1, frames=6)
+    by_name = evaluate(**kw, estimator="opencv", slip_network="frame")
+    given = evaluate(**kw, estimator=OpenCVEstimator(slip=SlipConfig(network="frame")))
+    assert given["estimator"] == "opencv" and given["slip_network"] == "frame"
+    for key in ("line_angle_err_deg", "line_offset_err_mm", "slip_accuracy", "slip_confusion"):
+        assert given[key] == by_name[key], key
