@@ -5,7 +5,10 @@ For each model (the shipped ``slip.pt`` with its temporal head, and ``--slip`` w
 rendered and under ``--hard``, and reports the slip accuracy, the share of gross-slip
 events flagged early and the confusion matrix; with ``--data`` (the training dataset) also
 the models' validation metrics on the split ``tacdex train`` held out (``--seed`` of the
-training, default 0), each model alone (no temporal head).
+training, default 0), each model alone (no temporal head). For a marker-flow candidate
+(``train slip --marker-flow``) also the flow channels it reads, by true state: the median
+over clips of the largest one-frame marker rate and displacement, on the eval clips and on
+the validation clips (how far the eval's motions lie from the training's).
 
     python benchmarks/cnn_slip_models.py --slip SLIP.pt --head HEAD.npz \
         [--seeds 1000] [--n 12] [--data data/cnn_train]
@@ -19,9 +22,12 @@ import argparse
 import json
 import sys
 
+import numpy as np
 import torch
 
+from tacdex.perception.cnn.checkpoint import load_checkpoint
 from tacdex.perception.cnn.estimator import SHIPPED, TEMPORAL_PATH, CNNEstimator
+from tacdex.perception.cnn.preprocess import SLIP_FLOW_INPUT_CHANNELS, SLIP_IMAGE_CHANNELS
 from tacdex.perception.evaluation import evaluate
 from tacdex.perception.slip_fit import parse_seeds
 
@@ -29,17 +35,72 @@ from tacdex.perception.slip_fit import parse_seeds
 def validation(path: str, data: str, seed: int) -> dict[str, object]:
     """A slip checkpoint alone on the validation episodes ``tacdex train`` held out."""
     from tacdex.datasets.manifest import load_manifest
-    from tacdex.perception.cnn.checkpoint import load_checkpoint
     from tacdex.perception.cnn.data import DatasetEpisodes, EpisodeSamples
     from tacdex.perception.cnn.train import TrainConfig, _evaluate, split_episodes
 
     n = sum(int(s["n_episodes"]) for s in load_manifest(data)["shards"])
     _, val = split_episodes(n, TrainConfig().val_fraction, seed)
     model, _ = load_checkpoint(path, "slip")
-    samples = EpisodeSamples(DatasetEpisodes(data, indices=val), val, "slip", seed + 1, None)
-    samples.flow = model.flow
+    episodes = DatasetEpisodes(data, indices=val)
+    samples = EpisodeSamples(episodes, val, "slip", seed + 1, None, flow=model.flow)
     total, count, metrics = _evaluate(model, samples, "slip")
     return {"loss": total / max(count, 1), **metrics}
+
+
+def _flow_summary(clips: list[np.ndarray], states: list[int]) -> dict[str, dict[str, float]]:
+    """Per true state: the median over clips of the largest marker rate over one frame and
+    of the largest displacement in the clip's flow channels (channel units)."""
+    k = SLIP_IMAGE_CHANNELS
+    out = {}
+    for s, name in ((1, "stick"), (2, "partial"), (3, "gross")):
+        sel = [c for c, y in zip(clips, states, strict=True) if y == s]
+        if not sel or sel[0].shape[0] != SLIP_FLOW_INPUT_CHANNELS:
+            continue
+        x = np.stack(sel)
+        rate = np.hypot(x[:, k + 2], x[:, k + 3]).reshape(len(x), -1).max(axis=1)
+        disp = np.hypot(x[:, k], x[:, k + 1]).reshape(len(x), -1).max(axis=1)
+        out[name] = {
+            "clips": len(x),
+            "rate1_max_median": float(np.median(rate)),
+            "disp_max_median": float(np.median(disp)),
+        }
+    return out
+
+
+def flow_statistics(path: str, seeds: list[int], n: int, data: str | None, seed: int) -> dict:
+    """The flow channels a marker-flow slip model reads: validation clips of the training
+    dataset (``data``) against the eval suite's clips (as rendered), by true state."""
+    from tacdex.perception.cnn.preprocess import slip_input
+    from tacdex.perception.scenarios import render_case, sample_cases
+
+    est = CNNEstimator(slip_path=path, temporal=False)
+    clips, states = [], []
+    for s in seeds:
+        for case in sample_cases(s, n):
+            est.reset()
+            for f in render_case(case):
+                e = est.estimate(f)
+                if e.contact.contact:
+                    clips.append(slip_input(list(est._hist)))
+                    states.append(int(f.slip_state))
+    out = {"eval": _flow_summary(clips, states)}
+    if data:
+        from tacdex.datasets.manifest import load_manifest
+        from tacdex.perception.cnn.data import DatasetEpisodes, EpisodeSamples
+        from tacdex.perception.cnn.train import TrainConfig, split_episodes
+
+        total = sum(int(sh["n_episodes"]) for sh in load_manifest(data)["shards"])
+        _, val = split_episodes(total, TrainConfig().val_fraction, seed)
+        episodes = DatasetEpisodes(data, indices=val)
+        samples = EpisodeSamples(episodes, val, "slip", seed + 1, None, flow=True)
+        clips, states = [], []
+        for i in range(len(samples)):
+            b = samples[i]
+            keep = b["y"].numpy() > 0
+            clips += list(b["x"].numpy()[keep])
+            states += [int(y) for y in b["y"].numpy()[keep]]
+        out["validation"] = _flow_summary(clips, states)
+    return out
 
 
 def main() -> int:
@@ -73,6 +134,10 @@ def main() -> int:
                 }
         if args.data:
             res["validation"] = validation(slip, args.data, args.seed)
+        if name == "candidate" and load_checkpoint(slip, "slip")[0].flow:
+            res["flow_channels"] = flow_statistics(
+                slip, parse_seeds(args.seeds), args.n, args.data, args.seed
+            )
         out[name] = res
     json.dump(out, sys.stdout, indent=1)
     print()
