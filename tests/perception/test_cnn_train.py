@@ -120,6 +120,13 @@ def test_train_cli(tiny_dataset, tmp_path, capsys):
     assert args.func(args) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["kind"] == "slip" and printed["epochs_run"] == 1 and out.is_file()
+    assert not load_checkpoint(out, "slip")[0].flow  # the image channels by default
+    flow_out = tmp_path / "flow.pt"
+    flow_argv = ["train", "slip", "--data", str(tiny_dataset), "--epochs", "1"]
+    args = parser.parse_args([*flow_argv, "--marker-flow", "--out", str(flow_out), "--quiet"])
+    assert args.func(args) == 0
+    model, meta = load_checkpoint(flow_out, "slip")
+    assert model.flow and meta["input"]["channels"] == model.channels > 6
     with pytest.raises(SystemExit):
         parser.parse_args(["train", "slip", "--data", "x", "--epochs", "0"])
     for extra, name in ((["--clear-prob", "1.5"], "clear_prob"), (["--no-augment"], "--clear")):
