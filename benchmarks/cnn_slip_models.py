@@ -32,17 +32,22 @@ from tacdex.perception.evaluation import evaluate
 from tacdex.perception.slip_fit import parse_seeds
 
 
+def _validation_samples(data: str, seed: int, flow: bool):
+    """The clean slip samples of the validation episodes ``tacdex train`` held out."""
+    from tacdex.perception.cnn.data import DatasetEpisodes, EpisodeSamples
+    from tacdex.perception.cnn.train import TrainConfig, count_episodes, split_episodes
+
+    _, val = split_episodes(count_episodes(data), TrainConfig().val_fraction, seed)
+    episodes = DatasetEpisodes(data, indices=val)
+    return EpisodeSamples(episodes, val, "slip", seed + 1, None, flow=flow)
+
+
 def validation(path: str, data: str, seed: int) -> dict[str, object]:
     """A slip checkpoint alone on the validation episodes ``tacdex train`` held out."""
-    from tacdex.datasets.manifest import load_manifest
-    from tacdex.perception.cnn.data import DatasetEpisodes, EpisodeSamples
-    from tacdex.perception.cnn.train import TrainConfig, _evaluate, split_episodes
+    from tacdex.perception.cnn.train import _evaluate
 
-    n = sum(int(s["n_episodes"]) for s in load_manifest(data)["shards"])
-    _, val = split_episodes(n, TrainConfig().val_fraction, seed)
     model, _ = load_checkpoint(path, "slip")
-    episodes = DatasetEpisodes(data, indices=val)
-    samples = EpisodeSamples(episodes, val, "slip", seed + 1, None, flow=model.flow)
+    samples = _validation_samples(data, seed, model.flow)
     total, count, metrics = _evaluate(model, samples, "slip")
     return {"loss": total / max(count, 1), **metrics}
 
@@ -85,14 +90,7 @@ def flow_statistics(path: str, seeds: list[int], n: int, data: str | None, seed:
                     states.append(int(f.slip_state))
     out = {"eval": _flow_summary(clips, states)}
     if data:
-        from tacdex.datasets.manifest import load_manifest
-        from tacdex.perception.cnn.data import DatasetEpisodes, EpisodeSamples
-        from tacdex.perception.cnn.train import TrainConfig, split_episodes
-
-        total = sum(int(sh["n_episodes"]) for sh in load_manifest(data)["shards"])
-        _, val = split_episodes(total, TrainConfig().val_fraction, seed)
-        episodes = DatasetEpisodes(data, indices=val)
-        samples = EpisodeSamples(episodes, val, "slip", seed + 1, None, flow=True)
+        samples = _validation_samples(data, seed, flow=True)
         clips, states = [], []
         for i in range(len(samples)):
             b = samples[i]

@@ -58,7 +58,6 @@ class MarkerFlow:
         self.size = int(size)
         self.min_markers = int(min_markers)
         self._tracker: MarkerTracker | None = None
-        self._pitch = 1.0
         self._idx = np.zeros(0, np.int64)
         self._wts = np.zeros(0, np.float32)
         self._inv = np.zeros((self.size, self.size), np.float32)
@@ -87,7 +86,6 @@ class MarkerFlow:
         if pitch <= 0 or np.mean(np.abs(spacing - pitch) < 0.25 * pitch) < MIN_REGULAR:
             return
         self._tracker = MarkerTracker(pts)
-        self._pitch = pitch
         c = np.asarray(canvas_points(np.asarray(pts, np.float64), ref.shape[:2]), np.float64)
         S = self.size
         x0, y0 = np.floor(c[:, 0]), np.floor(c[:, 1])
@@ -138,7 +136,7 @@ class MarkerFlow:
         if self._tracker is None:
             return out
         track = self._tracker.track(detect_markers(img))
-        disp = track.displacement_px.astype(np.float32) / np.float32(self._pitch)
+        disp = track.displacement_px.astype(np.float32) / np.float32(self._tracker.pitch_px)
         values = (disp[:, 0], disp[:, 1], track.found.astype(np.float32))
         for k, v in enumerate(values):
             np.multiply(self._spread(self._wts * v[None, :]), self._inv, out=out[k])

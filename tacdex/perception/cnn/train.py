@@ -110,6 +110,13 @@ def _dist() -> tuple[int, int]:
     return dist.get_rank(), world
 
 
+def count_episodes(root: str | os.PathLike) -> int:
+    """Episodes of a dataset folder, from its manifest (nothing else is read)."""
+    from tacdex.datasets.manifest import load_manifest
+
+    return sum(int(s["n_episodes"]) for s in load_manifest(root)["shards"])
+
+
 def split_episodes(n: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
     """Seeded split of ``n`` episode numbers into (train, validation), both sorted."""
     if n < 2:
@@ -155,9 +162,16 @@ def report_paths(out: str | os.PathLike) -> tuple[Path, Path]:
 def _evaluate(
     model: torch.nn.Module, data: EpisodeSamples, kind: str, world: int = 1
 ) -> tuple[float, int, dict[str, float]]:
-    """(loss sum, samples, metrics) over this rank's validation episodes; the metrics are
-    those of every rank's episodes together when ``world`` > 1 (outputs gathered)."""
+    """(loss sum, samples, metrics) over this rank's validation episodes. With ``world`` > 1
+    every rank first takes rank 0's batch-norm running statistics (the model rank 0 saves;
+    each rank updated its own in the epoch's last step), and the metrics are those of every
+    rank's episodes together (outputs gathered)."""
     loss_fn = contact_loss if kind == "contact" else slip_loss
+    if world > 1:
+        import torch.distributed as dist
+
+        for buf in model.buffers():
+            dist.broadcast(buf, 0)
     model.eval()
     total, count, outs, batches = 0.0, 0, [], []
     with torch.inference_mode():
@@ -170,8 +184,6 @@ def _evaluate(
             outs.append(out)
             batches.append({k: v for k, v in b.items() if k != "x"})
     if world > 1:
-        import torch.distributed as dist
-
         gathered: list[tuple[list, list]] = [([], []) for _ in range(world)]
         dist.all_gather_object(gathered, (outs, batches))
         outs = [o for g in gathered for o in g[0]]
@@ -197,12 +209,7 @@ def train_model(
     rank, world = _dist()
     torch.set_num_threads(config.threads)
     torch.use_deterministic_algorithms(True)
-    if isinstance(data, ListEpisodes):
-        n_total = len(data)
-    else:
-        from tacdex.datasets.manifest import load_manifest
-
-        n_total = sum(int(s["n_episodes"]) for s in load_manifest(data)["shards"])
+    n_total = len(data) if isinstance(data, ListEpisodes) else count_episodes(data)
     if config.max_episodes:
         n_total = min(n_total, config.max_episodes)
     train_ids, val_ids = split_episodes(n_total, config.val_fraction, config.seed)
@@ -269,12 +276,6 @@ def train_model(
             total += float(loss.detach()) * len(batch["x"])
             count += len(batch["x"])
             bar.set_postfix(loss=f"{total / count:.4f}")
-        if world > 1:  # every rank evaluates the model rank 0 saves: its batch-norm
-            # running statistics (each rank updated its own in the epoch's last step)
-            import torch.distributed as dist
-
-            for buf in model.buffers():
-                dist.broadcast(buf, 0)
         val_total, val_count, metrics = _evaluate(model, val_set, config.kind, world)
         sums = torch.tensor([total, count, val_total, val_count], dtype=torch.float64)
         if world > 1:
