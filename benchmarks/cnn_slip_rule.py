@@ -13,7 +13,11 @@ frames) and the share of the gross-slip events flagged as partial slip before th
 Choose on development seeds (the default, 122-129: those ``PARTIAL_WEIGHT`` was chosen on),
 never on the seeds a figure is reported for.
 
+``--slip`` and ``--head`` replay a retrained slip checkpoint and its temporal head instead
+of the shipped ones (a new model needs its rule chosen again).
+
 Usage: python benchmarks/cnn_slip_rule.py [--seeds 122-129] [--episodes 20]
+    [--slip SLIP.pt --head HEAD.npz]
 """
 
 from __future__ import annotations
@@ -32,12 +36,27 @@ from tacdex.perception.scenarios import render_case, sample_cases
 from tacdex.perception.slip_fit import parse_seeds
 
 FROM_STICK = (1.0, 2.0, 3.0, 4.0, 6.0)  # the partial weight while sticking
-SLIPPING = (None, (1.0, 0.5, 1.0), (1.0, 1.0, 1.0), (1.0, 2.0, 1.0), (1.0, 1.0, 1.5))
+SLIPPING = (
+    None,
+    (1.0, 0.5, 1.0),
+    (1.0, 1.0, 1.0),
+    (1.0, 2.0, 1.0),
+    (1.0, 1.0, 1.5),
+    # stick down-weighted once slipping (partial and gross alike): hysteresis, no
+    # flip-flop between stick and partial while p(partial) / p(stick) sits between the
+    # entry and exit ratios
+    (1.0, 2.0, 2.0),
+    (1.0, 4.0, 4.0),
+    (1.0, 6.0, 6.0),
+)
 
 
-def record(seeds: list[int], episodes: int) -> dict[str, np.ndarray]:
+def record(
+    seeds: list[int], episodes: int, slip: str | None = None, head: str | None = None
+) -> dict[str, np.ndarray]:
     """Per frame: episode number, true state, reported state, the head's p(stick, partial,
-    gross), over every episode as rendered and then under ``--hard``."""
+    gross), over every episode as rendered and then under ``--hard`` (``slip`` / ``head``:
+    other checkpoints than the shipped ones)."""
     import torch
 
     torch.set_num_threads(1)
@@ -50,16 +69,20 @@ def record(seeds: list[int], episodes: int) -> dict[str, np.ndarray]:
                 yield frames
                 yield harden_frames(frames, radius_px, np.random.default_rng([seed, i, 99]))
 
-    return record_episodes(CNNEstimator(), both_looks())
+    return record_episodes(CNNEstimator(slip_path=slip, temporal=head or True), both_looks())
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="122-129", help="seed range A-B or list A,B,...")
     ap.add_argument("--episodes", type=int, default=20, help="episodes per seed")
+    ap.add_argument("--slip", default=None, help="slip checkpoint (default: the shipped one)")
+    ap.add_argument("--head", default=None, help="its temporal head (default: the shipped one)")
     args = ap.parse_args()
+    if (args.slip is None) != (args.head is None):
+        ap.error("--slip and --head go together (a head is fitted to one slip model)")
     seeds = parse_seeds(args.seeds)
-    rec = record(seeds, args.episodes)
+    rec = record(seeds, args.episodes, args.slip, args.head)
     truth = rec["truth"]
     rules = []
     for wp, slipping in itertools.product(FROM_STICK, SLIPPING):

@@ -181,21 +181,20 @@ def test_shipped_weights_meet_the_line_goals(held_out_scores):
     assert np.median(off) <= 0.1 and np.percentile(off, 95) <= 0.4
 
 
-# Issue 7's slip goals, not met on this set: strict, so meeting one turns its test red (and
-# the marker must then go).
+# Issue 7's slip accuracy goal, not met on this set: strict, so meeting it turns the test
+# red (and the marker must then go).
 @pytest.mark.slow
 @pytest.mark.xfail(
-    strict=True, reason="issue 7 open: CNN slip accuracy 0.75-0.85 on the bench sets, goal 0.97"
+    strict=True, reason="issue 7 open: CNN slip accuracy 0.76-0.84 on the bench sets, goal 0.97"
 )
 def test_shipped_weights_meet_the_slip_accuracy_goal(held_out_scores):
     assert held_out_scores["slip_accuracy"] >= 0.97
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True, reason="issue 7 open: 6 of this set's 7 gross slips flagged early, goal 0.95"
-)
 def test_shipped_weights_meet_the_flagging_goal(held_out_scores):
+    """Partial slip flagged before gross slip in >= 95 % of this set's events (7 of 7 with
+    the nineteenth session's slip model; the goal is not met on every set yet)."""
     assert held_out_scores["flagged_early"] >= 0.95
 
 

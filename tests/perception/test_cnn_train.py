@@ -85,6 +85,32 @@ def test_training_is_deterministic(tiny_dataset, tmp_path):
     assert not all(torch.equal(a[k], c[k]) for k in a)
 
 
+def test_turn_prob_turns_the_samples(tiny_dataset):
+    from tacdex.perception.cnn.augment import AugmentConfig
+    from tacdex.perception.cnn.data import DatasetEpisodes, EpisodeSamples
+
+    # a look that changes nothing, so only the quarter turns tell the samples apart
+    still = AugmentConfig(
+        noise_std_max=0.0,
+        gain_jitter=0.0,
+        gradient_max=0.0,
+        vignetting_max=0.0,
+        blur_prob=0.0,
+        jpeg_prob=0.0,
+        marker_size_prob=0.0,
+        zoom_max=0.0,
+        hide_prob=0.0,
+    )
+    source = DatasetEpisodes(tiny_dataset)
+    kept, turned = (
+        EpisodeSamples(source, [0, 1], "contact", 3, still, 4, rot_prob=p)[1]["x"].numpy()
+        for p in (0.0, 1.0)
+    )
+    for a, b in zip(kept, turned, strict=True):
+        matches = [k for k in (1, 2, 3) if np.array_equal(np.rot90(a, k, axes=(1, 2)), b)]
+        assert len(matches) == 1 and not np.array_equal(a, b)
+
+
 def test_augmented_training_runs(tiny_dataset, tmp_path):
     from tacdex.perception.cnn.augment import AugmentConfig
 
@@ -113,11 +139,13 @@ def test_train_cli(tiny_dataset, tmp_path, capsys):
             str(out),
             "--seed",
             "2",
+            "--turn-prob",
+            "0.75",
             "--quiet",
             "--json",
         ]
     )
-    assert args.func(args) == 0
+    assert args.turn_prob == 0.75 and args.func(args) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["kind"] == "slip" and printed["epochs_run"] == 1 and out.is_file()
     assert not load_checkpoint(out, "slip")[0].flow  # the image channels by default
@@ -141,6 +169,8 @@ def test_bad_training_input(tmp_path):
         TrainConfig(kind="depth")
     with pytest.raises(ConfigError, match="epochs"):
         TrainConfig(epochs=0)
+    with pytest.raises(ConfigError, match="turn_prob"):
+        TrainConfig(turn_prob=1.5)
     with pytest.raises(DatasetError, match="manifest"):
         train_model(_config("contact"), tmp_path, tmp_path / "x.pt", progress=False)
     with pytest.raises(DatasetError, match="at least 2"):

@@ -2,9 +2,12 @@
 
 Example (the shipped weights, see ``benchmarks/train_shipped_cnn.sh``)::
 
-    tacdex dataset generate --out data/cnn --episodes 384 --frames 32 --seed 7001
-    tacdex train contact --data data/cnn --epochs 16 --frames-per-episode 12 --out contact.pt
-    tacdex train slip --data data/cnn --epochs 8 --frames-per-episode 32 --out slip.pt
+    tacdex dataset generate --out data/cnn --episodes 768 --frames 32 --seed 7001
+    tacdex train contact --data data/cnn --max-episodes 384 --epochs 16 --patience 4 \
+        --frames-per-episode 12 --out contact.pt
+    torchrun --standalone --nproc_per_node 2 -m tacdex.cli train slip --data data/cnn \
+        --epochs 32 --patience 8 --frames-per-episode 8 --batch-episodes 8 --turn-prob 0.75 \
+        --out slip.pt
 
 Runs unchanged under ``torchrun --nproc_per_node 2 -m tacdex.cli train ...`` (DDP, gloo).
 """
@@ -54,6 +57,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=8,
         help="frames (contact) or clips (slip) drawn per episode and epoch",
     )
+    p.add_argument(
+        "--turn-prob",
+        type=float,
+        default=0.3,
+        help="probability of a random quarter turn of each training sample (default 0.3; "
+        "0.75: every turn, none included, alike)",
+    )
     p.add_argument("--lr", type=float, default=3e-3, help="peak learning rate")
     p.add_argument("--threads", type=_positive, default=1, help="torch CPU threads per process")
     p.add_argument("--max-episodes", type=_nonnegative, default=0, help="use at most N episodes")
@@ -93,6 +103,7 @@ def run_train(args: argparse.Namespace) -> int:
         seed=args.seed,
         batch_episodes=args.batch_episodes,
         frames_per_episode=args.frames_per_episode,
+        turn_prob=args.turn_prob,
         lr=args.lr,
         patience=args.patience,
         threads=args.threads,

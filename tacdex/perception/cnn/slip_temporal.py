@@ -65,13 +65,19 @@ def temporal_features(
 #: 100-121; 204 gross-slip events) as the smallest of {1, 1.5, 2, 3, 4} that flags partial
 #: slip before gross slip in >= 95 % of the events (the issue's goal): 0.956, per-frame
 #: accuracy 0.823, against 0.882 and 0.746 for the CNN's own per-frame arg-max (unweighted
-#: head: 0.765 and 0.865)
+#: head: 0.765 and 0.865). Kept for the nineteenth session's slip model and its head (the
+#: same replay, ``cnn_slip_rule.py --slip S --head H``): flagged 0.980, accuracy 0.842; x 3
+#: would flag 0.951
 PARTIAL_WEIGHT: tuple[float, float, float] = (1.0, 4.0, 1.0)
 #: the weights once partial or gross slip is reported: none, the plain arg-max (the partial
 #: bias is there to flag incipient slip early; kept on after that, it held gross slip back as
 #: partial). Replayed on the head's recorded outputs, development seeds 122-129
 #: (``python benchmarks/cnn_slip_rule.py``): the same 0.956 of the events flagged, per-frame
-#: accuracy 0.805 -> 0.825 (all frames, as rendered and under ``--hard``)
+#: accuracy 0.805 -> 0.825 (all frames, as rendered and under ``--hard``). While the head's
+#: p(partial) / p(stick) lies between 1/4 and 1 the reported state alternates stick /
+#: partial frame by frame; rules without that (stick down-weighted once slipping, 1 : 2 : 2
+#: to 1 : 6 : 6) scored 0.815-0.822 with the same flagging (the previous slip model, same
+#: replay, nineteenth session)
 SLIPPING_WEIGHT: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
 

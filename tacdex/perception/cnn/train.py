@@ -50,7 +50,10 @@ class TrainConfig:
         seed: seed of the split, the initial weights, the shuffling and the augmentation.
         batch_episodes: episodes per optimiser step (contact: ``frames_per_episode`` frames
             of each; slip: every clip of each).
-        frames_per_episode: contact frames drawn per episode and epoch.
+        frames_per_episode: frames (contact) or clips (slip) drawn per episode and epoch.
+        turn_prob: probability of a random quarter turn (one of three, alike) of each
+            training sample, tensor and labels (slip samples are also mirrored with
+            probability 1/2); 0.75 makes every turn, none included, equally likely.
         lr: peak learning rate (AdamW, cosine decay).
         weight_decay: AdamW weight decay.
         val_fraction: fraction of the episodes held out for validation.
@@ -68,6 +71,7 @@ class TrainConfig:
     seed: int = 0
     batch_episodes: int = 8
     frames_per_episode: int = 8
+    turn_prob: float = 0.3
     lr: float = 3e-3
     weight_decay: float = 1e-4
     val_fraction: float = 0.1
@@ -94,6 +98,8 @@ class TrainConfig:
                 raise ConfigError(name, v, f"an integer >= {lo}")
         if not (math.isfinite(self.lr) and 0 < self.lr < 1):
             raise ConfigError("lr", self.lr, "a learning rate in (0, 1)")
+        if not (isinstance(self.turn_prob, float | int) and 0.0 <= self.turn_prob <= 1.0):
+            raise ConfigError("turn_prob", self.turn_prob, "a probability in [0, 1]")
         if not (0 < self.val_fraction < 1):
             raise ConfigError("val_fraction", self.val_fraction, "a fraction in (0, 1)")
 
@@ -230,6 +236,7 @@ def train_model(
         config.seed,
         config.augment,
         config.frames_per_episode,
+        rot_prob=config.turn_prob,
         flow=flow,
     )
     val_set = EpisodeSamples(source, my_val, config.kind, config.seed + 1, None, flow=flow)
