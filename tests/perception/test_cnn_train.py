@@ -103,7 +103,7 @@ def test_turn_prob_turns_the_samples(tiny_dataset):
     )
     source = DatasetEpisodes(tiny_dataset)
     kept, turned = (
-        EpisodeSamples(source, [0, 1], "contact", 3, still, 4, rot_prob=p)[1]["x"].numpy()
+        EpisodeSamples(source, [0, 1], "contact", 3, still, 4, turn_prob=p)[1]["x"].numpy()
         for p in (0.0, 1.0)
     )
     for a, b in zip(kept, turned, strict=True):

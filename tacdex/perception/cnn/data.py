@@ -225,7 +225,7 @@ class EpisodeSamples(torch.utils.data.Dataset):
         augment: randomisation strengths, or None for clean (validation) samples.
         frames_per_episode: frames (contact) or clips (slip) drawn per episode and epoch;
             validation samples (``augment=None``) use every frame.
-        rot_prob: probability of a random quarter turn of a sample (tensor and labels);
+        turn_prob: probability of a random quarter turn of a sample (tensor and labels);
             slip samples are also mirrored with probability 1/2.
         flow: slip samples with the marker-flow channels (markers tracked on the
             augmented frames, as the estimator tracks them), for ``SlipCNN(flow=1)``;
@@ -240,13 +240,13 @@ class EpisodeSamples(torch.utils.data.Dataset):
         seed: int,
         augment: AugmentConfig | None = None,
         frames_per_episode: int = 8,
-        rot_prob: float = 0.3,
+        turn_prob: float = 0.3,
         flow: bool = False,
     ) -> None:
         self.source, self.indices, self.kind = source, list(indices), kind
         self.flow = bool(flow)
         self.seed, self.augment = int(seed), augment
-        self.frames_per_episode, self.rot_prob = int(frames_per_episode), float(rot_prob)
+        self.frames_per_episode, self.turn_prob = int(frames_per_episode), float(turn_prob)
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -292,7 +292,7 @@ class EpisodeSamples(torch.utils.data.Dataset):
                     tgt = {k: ep[k][t].copy() for k in ("present", "type", "reg", "have")}
                 if aug is not None:
                     tgt["reg"] = _zoom_targets(tgt["reg"], aug.zoom)
-                    k = int(rng.integers(1, 4)) if rng.random() < self.rot_prob else 0
+                    k = int(rng.integers(1, 4)) if rng.random() < self.turn_prob else 0
                     if k:
                         x = np.ascontiguousarray(np.rot90(x, k, axes=(1, 2)))
                         tgt["reg"] = rotate_targets(tgt["reg"], k)
@@ -323,7 +323,7 @@ class EpisodeSamples(torch.utils.data.Dataset):
         xs = [slip_input([feats[j] for j in range(max(0, t - CLIP + 1), t + 1)]) for t in ts]
         x = np.stack(xs)
         if aug is not None:
-            if rng.random() < self.rot_prob:
+            if rng.random() < self.turn_prob:
                 x = rotate_slip_tensor(x, int(rng.integers(1, 4)))
             if rng.random() < 0.5:  # a mirrored gel: slip looks the same
                 x = mirror_slip_tensor(x)

@@ -38,6 +38,7 @@ from tacdex.perception.cnn.checkpoint import save_checkpoint
 from tacdex.perception.cnn.data import DatasetEpisodes, EpisodeSamples, ListEpisodes, collate
 from tacdex.perception.cnn.losses import contact_loss, contact_metrics, slip_loss, slip_metrics
 from tacdex.perception.cnn.models import build_model, n_parameters
+from tacdex.sim.config import check_range
 
 
 @dataclass(frozen=True)
@@ -98,8 +99,7 @@ class TrainConfig:
                 raise ConfigError(name, v, f"an integer >= {lo}")
         if not (math.isfinite(self.lr) and 0 < self.lr < 1):
             raise ConfigError("lr", self.lr, "a learning rate in (0, 1)")
-        if not (isinstance(self.turn_prob, float | int) and 0.0 <= self.turn_prob <= 1.0):
-            raise ConfigError("turn_prob", self.turn_prob, "a probability in [0, 1]")
+        check_range("turn_prob", self.turn_prob, 0.0, 1.0)
         if not (0 < self.val_fraction < 1):
             raise ConfigError("val_fraction", self.val_fraction, "a fraction in (0, 1)")
 
@@ -236,7 +236,7 @@ def train_model(
         config.seed,
         config.augment,
         config.frames_per_episode,
-        rot_prob=config.turn_prob,
+        turn_prob=config.turn_prob,
         flow=flow,
     )
     val_set = EpisodeSamples(source, my_val, config.kind, config.seed + 1, None, flow=flow)
