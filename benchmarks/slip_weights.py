@@ -25,6 +25,7 @@ import json
 import numpy as np
 
 from tacdex.perception.cnn import load_estimator
+from tacdex.perception.evaluation import slip_event
 from tacdex.perception.scenarios import render_case, sample_cases
 from tacdex.perception.slip_fit import parse_seeds
 from tacdex.perception.slip_sequence import decide
@@ -86,10 +87,10 @@ def flagged_early(rec: dict[str, np.ndarray], states: np.ndarray) -> tuple[float
     events = early = 0
     for ep in np.unique(rec["episode"]):
         m = rec["episode"] == ep
-        truth, shown = rec["truth"][m], states[m]
-        if (truth == 3).any():
+        event = slip_event(rec["truth"][m], states[m])
+        if event is not None:
             events += 1
-            early += bool((shown[: int(np.argmax(truth == 3))] == 2).any())
+            early += event.early
     return (early / events if events else float("nan")), events
 
 

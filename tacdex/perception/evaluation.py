@@ -13,11 +13,13 @@ fraction the estimator reports as contact is ``no_contact.false_contact_rate``.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from tacdex.errors import InputError
 from tacdex.perception.estimator import (
     Estimator,
     OpenCVEstimator,
@@ -63,6 +65,8 @@ class _Acc:
     leads_ms: list[float] = field(default_factory=list)
     events: int = 0
     early: int = 0
+    gradual: int = 0  # events with a true partial-slip phase
+    gradual_early: int = 0
     latency: dict[str, list[float]] = field(default_factory=dict)
     worst: list[tuple[float, int, int]] = field(default_factory=list)
     clear_frames: int = 0
@@ -95,14 +99,14 @@ def _episode(
             acc.ious.append(iou(e.contact.mask, f.contact_mask))
         pred.append(int(e.slip.state))
         acc.confusion[int(f.slip_state), int(e.slip.state)] += 1
-    truth_states = np.array([f.slip_state for f in frames])
-    if (truth_states == SlipState.GROSS).any():
+    event = slip_event([int(f.slip_state) for f in frames], pred)
+    if event is not None:
         acc.events += 1
-        onset = int(np.argmax(truth_states == SlipState.GROSS))
-        flagged = [k for k in range(onset) if pred[k] == SlipState.PARTIAL]
-        if flagged:
+        acc.gradual += event.partial_phase
+        if event.early:
             acc.early += 1
-            acc.leads_ms.append((frames[onset].t_s - frames[flagged[0]].t_s) * 1e3)
+            acc.gradual_early += event.partial_phase
+            acc.leads_ms.append((frames[event.onset].t_s - frames[event.flagged].t_s) * 1e3)
     return pred
 
 
@@ -110,6 +114,48 @@ def false_contacts(est: Estimator, frames: list[TactileFrame]) -> int:
     """How many of ``frames`` (no contact, one sequence) ``est`` reports as contact."""
     est.reset()
     return sum(bool(est.estimate(f).contact.contact) for f in frames)
+
+
+@dataclass(frozen=True)
+class SlipEvent:
+    """One episode's gross-slip event, scored against an estimate (frame indices).
+
+    Attributes:
+        onset: the first frame whose true state is gross slip.
+        partial_phase: whether a true partial-slip frame comes before the onset. Without
+            one the contact went from sticking to gross slip between two frames (a flat face
+            under near-uniform pressure reaches its friction limit everywhere at once), so
+            no per-frame partial-slip call can be right before it.
+        flagged: the first frame before the onset estimated as partial slip, or None.
+    """
+
+    onset: int
+    partial_phase: bool
+    flagged: int | None
+
+    @property
+    def early(self) -> bool:
+        """Partial slip was flagged before the true onset of gross slip."""
+        return self.flagged is not None
+
+
+def slip_event(truth: Sequence[int], estimate: Sequence[int]) -> SlipEvent | None:
+    """The gross-slip event of one episode's true per-frame slip states against the
+    estimated ones (:class:`~tacdex.sim.frame.SlipState` codes, same length); None when the
+    truth never reaches gross slip."""
+    y, e = np.asarray(truth), np.asarray(estimate)
+    if y.shape != e.shape:
+        raise InputError(f"truth and estimate differ in length: {y.shape} vs {e.shape}")
+    gross = np.flatnonzero(y == SlipState.GROSS)
+    if len(gross) == 0:
+        return None
+    onset = int(gross[0])
+    calls = np.flatnonzero(e[:onset] == SlipState.PARTIAL)
+    return SlipEvent(
+        onset=onset,
+        partial_phase=bool((y[:onset] == SlipState.PARTIAL).any()),
+        flagged=int(calls[0]) if len(calls) else None,
+    )
 
 
 def _stats(values: list[float]) -> dict[str, float | None]:
@@ -195,6 +241,11 @@ def evaluate(
             "median": float(np.median(acc.leads_ms)) if acc.leads_ms else None,
             "fraction_detected_before_gross": None if acc.events == 0 else acc.early / acc.events,
             "events": acc.events,
+            # the same over the events with a true partial-slip phase (see SlipEvent)
+            "events_with_partial_phase": acc.gradual,
+            "fraction_detected_before_gross_with_partial_phase": None
+            if acc.gradual == 0
+            else acc.gradual_early / acc.gradual,
         },
         "latency_ms": {k: {"median": float(np.median(v))} for k, v in acc.latency.items()},
         "no_contact": {

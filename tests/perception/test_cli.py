@@ -179,7 +179,10 @@ def test_eval_json(capsys, tmp_path):
     ):
         assert key in d
     assert set(d["line_angle_err_deg"]) == {"median", "p95"}
-    assert "fraction_detected_before_gross" in d["slip_lead_ms"]
+    lead = d["slip_lead_ms"]
+    assert "fraction_detected_before_gross" in lead
+    assert 0 <= lead["events_with_partial_phase"] <= lead["events"]
+    assert "fraction_detected_before_gross_with_partial_phase" in lead
     assert set(d["latency_ms"]) == {"markers", "contact", "slip"}
     # each episode's sensor with the object held clear of the gel: no contact to report
     assert d["no_contact"] == {"frames": 2 * CLEAR_FRAMES, "false_contact_rate": 0.0}
