@@ -1,6 +1,6 @@
 """CNN vs OpenCV estimators on fresh held-out episodes: accuracy, hard images, latency.
 
-    python benchmarks/bench_cnn.py --seed 1000 --n 20
+    python benchmarks/bench_cnn.py --seed 1000 --n 20 [--contact C.pt --slip S.pt --head H.npz]
 
 Renders ``n`` held-out episodes (:func:`tacdex.perception.scenarios.sample_cases`, the
 ``tacdex eval`` scenarios), runs both estimator families on every frame (images, reference
@@ -22,6 +22,8 @@ the same ``--hard`` look as their episode), as ``tacdex eval`` reports it.
 ``cnn_verify_lines_off`` gives the CNN's line figures with ``verify_lines=False`` (the
 network's line kept where the image does not confirm it), and ``cnn_unconfirmed_lines``
 counts those withheld lines and their median angle error, beside the confirmed ones'.
+``--contact`` / ``--slip`` / ``--head`` score candidate CNN checkpoints in place of the
+shipped ones (choose them on development seeds; the reported sets are for figures).
 """
 
 from __future__ import annotations
@@ -38,9 +40,9 @@ import torch
 from tacdex.perception.cnn.augment import harden_episode
 from tacdex.perception.cnn.estimator import CNNEstimator
 from tacdex.perception.estimator import load_estimator
-from tacdex.perception.evaluation import CLEAR_FRAMES, false_contacts, line_errors
+from tacdex.perception.evaluation import CLEAR_FRAMES, false_contacts, line_errors, slip_event
 from tacdex.perception.scenarios import render_case, render_clear, sample_cases
-from tacdex.sim.frame import SlipState, TactileFrame
+from tacdex.sim.frame import TactileFrame
 
 
 def run(estimator, episodes: list[list[TactileFrame]]) -> tuple[dict[str, object], np.ndarray]:
@@ -49,7 +51,7 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> tuple[dict[str, object
     ang, off, lat, cpu, stages = [], [], [], [], {}
     per_frame = []  # angle error (deg) per frame with a true line, NaN where none was found
     conf = np.zeros((4, 4), np.int64)
-    events = early = missed = line_frames = 0
+    events = early = gradual = gradual_early = missed = line_frames = 0
     for frames in episodes:
         estimator.reset()
         pred = []
@@ -75,11 +77,12 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> tuple[dict[str, object
                     per_frame.append(math.degrees(da))
             pred.append(int(e.slip.state))
             conf[int(f.slip_state), int(e.slip.state)] += 1
-        states = np.array([f.slip_state for f in frames])
-        if (states == SlipState.GROSS).any():
+        event = slip_event([int(f.slip_state) for f in frames], pred)
+        if event is not None:
             events += 1
-            onset = int(np.argmax(states == SlipState.GROSS))
-            early += any(p == SlipState.PARTIAL for p in pred[:onset])
+            early += event.early
+            gradual += event.partial_phase
+            gradual_early += event.early and event.partial_phase
 
     def stats(v: list[float]) -> dict[str, float | None]:
         return {
@@ -94,6 +97,9 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> tuple[dict[str, object
         "slip_accuracy": float(np.trace(conf) / conf.sum()),
         "partial_before_gross": None if not events else early / events,
         "gross_events": events,
+        # the same over the events with a true partial-slip phase (evaluation.SlipEvent)
+        "partial_before_gross_with_partial_phase": None if not gradual else gradual_early / gradual,
+        "gross_events_with_partial_phase": gradual,
         "slip_confusion_rows_truth": conf.tolist(),
         "latency_ms_median": float(np.median(lat)),
         "latency_cpu_ms_median": float(np.median(cpu)),
@@ -175,6 +181,11 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="the OpenCV path's slip network (SlipConfig.network; default markers)",
     )
+    p.add_argument("--contact", default=None, help="contact checkpoint (default: the shipped one)")
+    p.add_argument("--slip", default=None, help="slip checkpoint (default: the shipped one)")
+    p.add_argument(
+        "--head", default=None, help="temporal slip head .npz (default: the shipped one)"
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     cases = sample_cases(args.seed, args.n)
@@ -193,9 +204,11 @@ def main(argv: list[str] | None = None) -> int:
         "seed": args.seed,
         "episodes": args.n,
         "frames": sum(map(len, normal)),
+        "models": {"contact": args.contact, "slip": args.slip, "head": args.head},
     }
-    cnn = CNNEstimator()
-    raw_lines = CNNEstimator(verify_lines=False)
+    models = {"contact_path": args.contact, "slip_path": args.slip, "temporal": args.head or True}
+    cnn = CNNEstimator(**models)
+    raw_lines = CNNEstimator(verify_lines=False, **models)
     for name, eps in (("normal", normal), ("hard", hard)):
         opencv = load_estimator("opencv", args.slip_network)
         (o, o_ang), (c, c_ang) = run(opencv, eps), run(cnn, eps)

@@ -26,13 +26,22 @@ def quantile(values: np.ndarray, q: float, empty: float = 0.0) -> float:
     return float(lo + (pos - k) * (hi - lo))
 
 
+#: the median absolute deviation's scale to a Gaussian's standard deviation
+MAD_TO_STD = 1.4826
+
+
+def median_mad(values: np.ndarray) -> tuple[float, float]:
+    """(median, median absolute deviation from it) of a 1-D array; (0, 0) if empty."""
+    med = quantile(values, 0.5)
+    return med, quantile(np.abs(values - med), 0.5)
+
+
 def noise_floor(values: np.ndarray, sigmas: float) -> float:
     """``sigmas`` robust standard deviations above the median of a 1-D array of noise
-    samples: median + sigmas x 1.4826 x the median absolute deviation (the MAD's scale to a
-    Gaussian's standard deviation); 0 for an empty array."""
-    med = quantile(values, 0.5)
-    mad = quantile(np.abs(values - med), 0.5)
-    return med + sigmas * 1.4826 * mad
+    samples: median + sigmas x :data:`MAD_TO_STD` x the median absolute deviation; 0 for an
+    empty array."""
+    med, mad = median_mad(values)
+    return med + sigmas * MAD_TO_STD * mad
 
 
 def median(values: np.ndarray) -> float:

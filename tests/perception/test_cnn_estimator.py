@@ -142,7 +142,7 @@ def test_bad_input_to_the_estimator(cnn, box_edge_slide):
 def held_out_scores(cnn):
     """The shipped CNNs on fresh held-out episodes (the eval scenarios of seed 90210, default
     resolution): line errors, per-frame slip accuracy, gross-slip events flagged early."""
-    from tacdex.perception.evaluation import line_errors
+    from tacdex.perception.evaluation import line_errors, slip_event
     from tacdex.perception.scenarios import render_case, sample_cases
 
     ang, off, correct, total, events, early = [], [], 0, 0, 0, 0
@@ -160,11 +160,10 @@ def held_out_scores(cnn):
             pred.append(int(e.slip.state))
             correct += int(e.slip.state) == int(f.slip_state)
             total += 1
-        states = np.array([f.slip_state for f in frames])
-        if (states == SlipState.GROSS).any():
+        event = slip_event([int(f.slip_state) for f in frames], pred)
+        if event is not None:
             events += 1
-            onset = int(np.argmax(states == SlipState.GROSS))
-            early += any(p == SlipState.PARTIAL for p in pred[:onset])
+            early += event.early
     return {
         "angle_deg": np.array(ang),
         "offset_mm": np.array(off),
@@ -208,6 +207,29 @@ def test_type_bias_shifts_the_contact_type_decision(box_edge_slide):
         CNNEstimator(type_bias=(0.0, 1.0))
     with pytest.raises(ConfigError, match="type_bias"):
         CNNEstimator(type_bias=(0.0, 0.0, math.nan, 0.0))
+
+
+def test_the_presence_threshold_follows_the_image_noise(cnn, box_edge_slide):
+    from tacdex.perception.cnn.estimator import PRESENCE_LOGITS, PRESENCE_NOISE
+    from tacdex.perception.cnn.models import CONTACT_OUTPUTS
+
+    lo, hi = PRESENCE_LOGITS
+    n0, n1 = PRESENCE_NOISE
+    assert cnn.presence_threshold(0.0) == lo and cnn.presence_threshold(1.0) == hi
+    assert cnn.presence_threshold(0.5 * (n0 + n1)) == pytest.approx(0.5 * (lo + hi))
+    # an output row whose presence logit lies between the two thresholds: contact on a
+    # clean image, none on a noisy one
+    _, frames = box_edge_slide
+    f = frames[7]
+    row = np.zeros(CONTACT_OUTPUTS, np.float32)
+    row[0] = 0.5 * (lo + hi)
+    assert cnn.decode_contact(row, f.shape, f.mm_per_px, noise=0.0).contact
+    assert not cnn.decode_contact(row, f.shape, f.mm_per_px, noise=1.0).contact
+    # equal thresholds: one bar at every noise level
+    never = CNNEstimator(presence_logits=(50.0, 50.0))
+    assert not any(never.estimate(g).contact.contact for g in frames[6:10])
+    with pytest.raises(ConfigError, match="presence_logits"):
+        CNNEstimator(presence_logits=(0.0, math.inf))
 
 
 def test_lines_the_image_does_not_confirm_are_withheld(box_edge_slide):

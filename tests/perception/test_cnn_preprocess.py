@@ -156,6 +156,30 @@ def test_clear_samples_are_the_sensor_without_contact(box_edge_slide):
         AugmentConfig(clear_prob=1.5)
 
 
+@pytest.mark.parametrize("sigma", [12.0, 24.0])
+def test_frame_noise_level_closed_form(sigma):
+    """A flat grey sensor (160 x 160 px: each canvas cell the mean of 2 x 2 px, rounded)
+    and a frame with Gaussian noise of ``sigma`` grey levels on each channel (rounded): the
+    grey difference's noise is sqrt(((sigma^2 + 1/12) / 4 + 1/12) / 3) / (b + 16) (each
+    rounding's uniform noise, the 2 x 2 mean, the mean of 3 channels, the normalisation by
+    the reference brightness b + 16). A contact's smooth shading barely changes it."""
+    from tacdex.perception.cnn.preprocess import Preprocessor
+
+    b = 100.0
+    ref = np.full((160, 160, 3), b, np.uint8)
+    rng = np.random.default_rng(3)
+    frame = np.clip(np.rint(b + sigma * rng.standard_normal(ref.shape)), 0, 255)
+    pre = Preprocessor(80)
+    pre.set_reference(ref)
+    truth = math.sqrt(((sigma**2 + 1 / 12) / 4 + 1 / 12) / 3) / (b + 16)
+    assert pre.noise(pre.inputs(frame.astype(np.uint8))[1]) == pytest.approx(truth, rel=0.05)
+    yy, xx = np.mgrid[0:160, 0:160]
+    blob = 40.0 * np.exp(-((xx - 80.0) ** 2 + (yy - 70.0) ** 2) / (2 * 15.0**2))
+    pressed = np.clip(frame - blob[:, :, None], 0, 255).astype(np.uint8)
+    assert pre.noise(pre.inputs(pressed)[1]) == pytest.approx(truth, rel=0.1)
+    assert pre.noise(pre.inputs(ref)[1]) == 0.0
+
+
 def test_bad_images_raise_clear_errors():
     ref = np.zeros((64, 64, 3), np.uint8)
     with pytest.raises(InputError, match="non-finite"):

@@ -88,6 +88,20 @@ SLIP_CLASS_WEIGHTS = (1.0, 1.0, 2.0, 0.5)
 #: the best contact-type accuracy over both: under ``--hard`` 0.786 -> 0.827 (line contacts
 #: called patches, 12 % -> 1 %), as rendered 0.841 -> 0.839
 CONTACT_TYPE_BIAS = (0.0, 0.0, 1.0, 0.0)
+#: the contact model's presence logit above which a frame shows contact, at the image
+#: noise levels :data:`PRESENCE_NOISE` (linear between them, held beyond): on clean
+#: images a faint first touch is more likely than a phantom, on noisy ones the reverse.
+#: Chosen on development seeds 2000-2005 of the eval scenarios (12 episodes each, as
+#: rendered and under ``--hard``) from {-1, -0.6, -0.3, 0} and {0, 0.5, 1, 1.5}: as
+#: rendered -0.6 is the lowest with no clear frame called contact (slip accuracy 0.857 ->
+#: 0.870 against a threshold of 0); under ``--hard`` 1.0 calls 0.05 of the clear frames
+#: contact against 0.22 (slip accuracy 0.834 -> 0.817) and still flags 0.965 of the
+#: gross-slip events early (1.5: 0.92)
+PRESENCE_LOGITS = (-0.6, 1.0)
+#: the frame noise levels (:meth:`~tacdex.perception.cnn.preprocess.Preprocessor.noise`)
+#: of the two :data:`PRESENCE_LOGITS`: just above the simulator's images (0.003-0.006)
+#: and just below the ``--hard`` ones (0.024-0.039)
+PRESENCE_NOISE = (0.008, 0.024)
 
 
 def _region_mask(
@@ -136,6 +150,9 @@ class CNNEstimator(Estimator):
             stick, partial, gross), see :data:`SLIP_CLASS_WEIGHTS`.
         type_bias: offsets of the contact-type logits (none, point, line, patch), see
             :data:`CONTACT_TYPE_BIAS`.
+        presence_logits: the contact model's presence logits above which a frame shows
+            contact on clean and on noisy images, see :data:`PRESENCE_LOGITS` (equal
+            values: one threshold at every noise level).
         temporal: the slip state from the temporal head over the slip model's outputs
             (:mod:`~tacdex.perception.cnn.slip_temporal`): True uses the shipped one when
             its file is there, a path loads that one, False reports the arg-max of the
@@ -158,6 +175,7 @@ class CNNEstimator(Estimator):
         slip_switch: float = SLIP_SWITCH,
         slip_class_weights: tuple[float, float, float, float] = SLIP_CLASS_WEIGHTS,
         type_bias: tuple[float, float, float, float] = CONTACT_TYPE_BIAS,
+        presence_logits: tuple[float, float] = PRESENCE_LOGITS,
         temporal: bool | str | Path = True,
         backend: str = "auto",
     ) -> None:
@@ -165,6 +183,10 @@ class CNNEstimator(Estimator):
         if b.shape != (len(CONTACT_TYPES),) or not np.all(np.isfinite(b)):
             raise ConfigError("type_bias", type_bias, f"{len(CONTACT_TYPES)} finite numbers")
         self._type_bias = b
+        t = np.asarray(presence_logits, np.float64)
+        if t.shape != (2,) or not np.all(np.isfinite(t)):
+            raise ConfigError("presence_logits", presence_logits, "2 finite numbers")
+        self.presence_logits = (float(t[0]), float(t[1]))
         w = np.asarray(slip_class_weights, np.float64)
         if w.shape != (4,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
             raise ConfigError("slip_class_weights", slip_class_weights, "4 positive numbers")
@@ -277,16 +299,22 @@ class CNNEstimator(Estimator):
         p = e * self._class_weights
         return p / np.maximum(p.sum(axis=1, keepdims=True), 1e-12)
 
+    def presence_threshold(self, noise: float) -> float:
+        """The presence logit above which a frame of this noise level
+        (:meth:`~tacdex.perception.cnn.preprocess.Preprocessor.noise`) shows contact."""
+        return float(np.interp(noise, PRESENCE_NOISE, self.presence_logits))
+
     def decode_contact(
-        self, out: torch.Tensor, shape: tuple[int, int], mm_per_px: float
+        self, out: torch.Tensor, shape: tuple[int, int], mm_per_px: float, noise: float = 0.0
     ) -> ContactEstimate:
-        """A :class:`ContactEstimate` from one row of contact-model outputs."""
+        """A :class:`ContactEstimate` from one row of contact-model outputs of a frame of
+        ``noise`` level (:meth:`presence_threshold`; 0: a clean image)."""
         row = np.asarray(out, np.float64)[None]
         pres, typ, reg, lv = (t[0] for t in split_contact(row))
         std = np.exp(0.5 * lv)
         H, W = shape
         k = float(px_to_canvas(1.0, shape, CONTACT_SIZE))  # canvas units per px
-        present = float(pres) > 0.0
+        present = float(pres) > self.presence_threshold(noise)
         order = np.argsort(-(typ + self._type_bias))
         ctype = CONTACT_TYPES[int(order[0])]
         if present and ctype == "none":
@@ -400,7 +428,7 @@ class CNNEstimator(Estimator):
         t1 = time.perf_counter()
         out = self.contact_outputs(x[None])[0]
         contact = self._refined(
-            self.decode_contact(out, rgb.shape[:2], mm_per_px),
+            self.decode_contact(out, rgb.shape[:2], mm_per_px, self.pre.noise(feats)),
             rgb,
             rgb_ref,
             mm_per_px,
@@ -459,8 +487,15 @@ class CNNEstimator(Estimator):
         )
         shape = frames[0].shape[:2]
         contacts = [
-            self._refined(self.decode_contact(o, shape, mm_per_px), f, ref, mm_per_px, h, ref_half)
-            for o, f, h in zip(outs, frames, halves, strict=True)
+            self._refined(
+                self.decode_contact(o, shape, mm_per_px, self.pre.noise(fe)),
+                f,
+                ref,
+                mm_per_px,
+                h,
+                ref_half,
+            )
+            for o, f, h, fe in zip(outs, frames, halves, feats, strict=True)
         ]
         return contacts, feats
 

@@ -42,6 +42,7 @@ import numpy as np
 
 from tacdex.errors import InputError
 from tacdex.perception.io import reference_key, validate_mm_per_px, validate_pair
+from tacdex.perception.order_stats import MAD_TO_STD, median_mad
 
 CONTACT_SIZE = 80
 CONTACT_CHANNELS = 4
@@ -169,6 +170,18 @@ class Preprocessor:
         cv2.multiply(d, self._inv, dst=d)
         np.clip(d, -_CLIP_DIFF, _CLIP_DIFF, out=d)
         return d
+
+    def noise(self, feats: np.ndarray) -> float:
+        """Robust noise level of one frame (normalised-difference units, 0-4 scale) from
+        its slip frame features (:meth:`inputs`): the standard deviation, by the median
+        absolute deviation, of the differences of neighbouring columns of the grey
+        difference over the image's area, over sqrt 2. A contact's smooth shading and a
+        few markers barely move the median, so the figure is the camera's noise after the
+        reduction to the canvas (about 0.003-0.006 for the simulator's images, 0.024-0.039
+        under ``tacdex eval --hard``)."""
+        rows, cols = self._slices
+        steps = np.diff(feats[0, rows, cols], axis=1).ravel()
+        return MAD_TO_STD * median_mad(steps)[1] / math.sqrt(2.0)
 
     def inputs(self, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(contact input (4, S, S), slip frame features (2, S, S)) of one frame."""
