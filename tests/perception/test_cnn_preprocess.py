@@ -133,6 +133,29 @@ def test_augment_is_seeded_and_bounded(box_edge_slide):
         AugmentConfig(jpeg_quality_min=0)
 
 
+def test_hard_prob_draws_the_eval_hard_look():
+    from dataclasses import asdict
+
+    from tacdex.perception.cnn.augment import HARD_HIDE_FRACTION, hard_augment
+
+    def look(seed: int, cfg: AugmentConfig | None) -> dict:
+        a = asdict(draw_augment(np.random.default_rng(seed), cfg))
+        return {k: v for k, v in a.items() if k not in ("rng", "_bank", "_illum")}
+
+    hard = asdict(hard_augment(np.random.default_rng(0)))
+    for seed in range(8):
+        # always hard: the evaluation's fixed corruption, with its missing markers
+        h = look(seed, AugmentConfig(hard_prob=1.0))
+        for k in ("gradient", "vignetting", "blur_sigma", "jpeg_quality", "noise_std", "zoom"):
+            assert h[k] == hard[k], k
+        assert h["hide_fraction"] == HARD_HIDE_FRACTION and h["marker_op"] == 0
+        # off: the very looks of the default configuration (no extra draw)
+        off, default = look(seed, AugmentConfig(hard_prob=0.0)), look(seed, AugmentConfig())
+        assert all(np.array_equal(off[k], default[k]) for k in off)
+    with pytest.raises(ConfigError, match="hard_prob"):
+        AugmentConfig(hard_prob=-0.1)
+
+
 def test_clear_samples_are_the_sensor_without_contact(box_edge_slide):
     from dataclasses import replace
 

@@ -162,6 +162,11 @@ def test_train_cli(tiny_dataset, tmp_path, capsys):
         bad = parser.parse_args(a + extra)
         with pytest.raises(ConfigError, match=name):
             bad.func(bad)
+    for extra, name in ((["--hard-prob", "-0.1"], "hard_prob"), (["--no-augment"], "--hard")):
+        a = ["train", "contact", "--data", str(tiny_dataset), "--hard-prob", "0.5"]
+        bad = parser.parse_args(a + extra)
+        with pytest.raises(ConfigError, match=name):
+            bad.func(bad)
 
 
 def test_bad_training_input(tmp_path):

@@ -30,6 +30,8 @@ from tacdex.errors import ConfigError
 from tacdex.sim.config import check_range
 
 _PAD = 32
+#: share of each frame's markers that the ``--hard`` look paints out
+HARD_HIDE_FRACTION = 0.15
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,10 @@ class AugmentConfig:
             without contact is that reference plus noise, so this shows the model the
             sensor's own no-contact look under every randomisation, not only in the few
             episodes that press beside the gel.
+        hard_prob: probability that an episode's look is instead the ``--hard`` one of
+            the evaluation (:func:`hard_augment`, with :data:`HARD_HIDE_FRACTION` of the
+            markers painted out): the ranges above reach each of its corruptions, but
+            rarely all of them at once. No draw when 0, so the looks stay as they were.
     """
 
     noise_std_max: float = 10.0
@@ -68,6 +74,7 @@ class AugmentConfig:
     hide_prob: float = 0.5
     hide_fraction_max: float = 0.25
     clear_prob: float = 0.0
+    hard_prob: float = 0.0
 
     def __post_init__(self) -> None:
         check_range("noise_std_max", self.noise_std_max, 0.0, 64.0)
@@ -83,6 +90,7 @@ class AugmentConfig:
             "hide_prob",
             "hide_fraction_max",
             "clear_prob",
+            "hard_prob",
         ):
             check_range(name, getattr(self, name), 0.0, 1.0)
         if not (isinstance(self.jpeg_quality_min, int) and 5 <= self.jpeg_quality_min <= 100):
@@ -181,6 +189,10 @@ def draw_augment(rng: np.random.Generator, config: AugmentConfig | None = None) 
     """Draw one episode's augmentation from ``rng`` (a fixed sequence of draws)."""
     cfg = config or AugmentConfig()
     u = rng.random(12)
+    if cfg.hard_prob > 0 and rng.random() < cfg.hard_prob:  # no draw when off
+        aug = hard_augment(rng)
+        aug.hide_fraction = HARD_HIDE_FRACTION
+        return aug
     blur = cfg.blur_sigma_max * u[4] if u[3] < cfg.blur_prob else 0.0
     jpeg = (
         int(cfg.jpeg_quality_min + (100 - cfg.jpeg_quality_min) * u[6])
@@ -260,7 +272,8 @@ def harden_frames(frames: list, marker_radius_px: float, rng: np.random.Generato
     """The ``--hard`` version of an episode's :class:`~tacdex.sim.TactileFrame` list.
 
     One :func:`hard_augment` look for the episode (applied to the reference and every
-    frame), then 15 % of each frame's markers painted out; ground truth is unchanged.
+    frame), then :data:`HARD_HIDE_FRACTION` of each frame's markers painted out; ground
+    truth is unchanged.
     """
     import dataclasses
 
@@ -268,7 +281,9 @@ def harden_frames(frames: list, marker_radius_px: float, rng: np.random.Generato
     ref = aug.apply(frames[0].rgb_ref)
     out = []
     for f in frames:
-        img = hide_markers(aug.apply(f.rgb), f.markers_px, 0.15, marker_radius_px, rng)
+        img = hide_markers(
+            aug.apply(f.rgb), f.markers_px, HARD_HIDE_FRACTION, marker_radius_px, rng
+        )
         out.append(dataclasses.replace(f, rgb=img, rgb_ref=ref))
     return out
 

@@ -76,6 +76,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "imaged again (AugmentConfig.clear_prob; default 0)",
     )
     p.add_argument(
+        "--hard-prob",
+        type=float,
+        default=0.0,
+        help="share of training episodes seen through the eval's --hard look (strong noise, "
+        "uneven light, blur, JPEG, missing markers; AugmentConfig.hard_prob; default 0)",
+    )
+    p.add_argument(
         "--marker-flow",
         action="store_true",
         help="slip: also read the tracked markers' flow (the estimator then tracks the "
@@ -95,8 +102,9 @@ def run_train(args: argparse.Namespace) -> int:
     data = Path(args.data)
     if not data.is_dir():
         raise InputError(f"--data must be a dataset folder, got {data}")
-    if args.no_augment and args.clear_prob != 0:
-        raise ConfigError("--clear-prob", args.clear_prob, "0 with --no-augment")
+    for flag, value in (("--clear-prob", args.clear_prob), ("--hard-prob", args.hard_prob)):
+        if args.no_augment and value != 0:
+            raise ConfigError(flag, value, "0 with --no-augment")
     config = TrainConfig(
         kind=args.kind,
         epochs=args.epochs,
@@ -107,7 +115,9 @@ def run_train(args: argparse.Namespace) -> int:
         lr=args.lr,
         patience=args.patience,
         threads=args.threads,
-        augment=None if args.no_augment else AugmentConfig(clear_prob=args.clear_prob),
+        augment=None
+        if args.no_augment
+        else AugmentConfig(clear_prob=args.clear_prob, hard_prob=args.hard_prob),
         max_episodes=args.max_episodes,
         marker_flow=args.marker_flow,
     )
