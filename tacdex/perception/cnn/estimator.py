@@ -99,8 +99,9 @@ CONTACT_TYPE_BIAS = (0.0, 0.0, 1.0, 0.0)
 #: gross-slip events early (1.5: 0.92)
 PRESENCE_LOGITS = (-0.6, 1.0)
 #: the frame noise levels (:meth:`~tacdex.perception.cnn.preprocess.Preprocessor.noise`)
-#: of the two :data:`PRESENCE_LOGITS`: just above the simulator's images (0.003-0.006)
-#: and just below the ``--hard`` ones (0.024-0.039)
+#: of the two :data:`PRESENCE_LOGITS`: near the top of the simulator's images (median
+#: 0.0045, 99th percentile 0.0083 on seeds 2000-2005) and among the ``--hard`` ones (0.018-
+#: 0.042, median 0.031)
 PRESENCE_NOISE = (0.008, 0.024)
 
 

@@ -177,8 +177,8 @@ class Preprocessor:
         absolute deviation, of the differences of neighbouring columns of the grey
         difference over the image's area, over sqrt 2. A contact's smooth shading and a
         few markers barely move the median, so the figure is the camera's noise after the
-        reduction to the canvas (about 0.003-0.006 for the simulator's images, 0.024-0.039
-        under ``tacdex eval --hard``)."""
+        reduction to the canvas (median 0.0045, at most 0.009 for the simulator's images of
+        eval seeds 2000-2005; 0.018-0.042 under ``tacdex eval --hard``)."""
         rows, cols = self._slices
         steps = np.diff(feats[0, rows, cols], axis=1).ravel()
         return MAD_TO_STD * median_mad(steps)[1] / math.sqrt(2.0)
