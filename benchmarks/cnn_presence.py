@@ -23,6 +23,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from tacdex.argtypes import floats
 from tacdex.perception.slip_fit import parse_seeds
 
 #: the figures averaged over seeds (the stick-as-none count is summed)
@@ -48,20 +49,23 @@ def _score(seed: int, n: int, hard: bool, logits: tuple[float, float] | None, he
     }
 
 
-def _floats(text: str) -> list[float]:
-    try:
-        return [float(t) for t in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"comma-separated numbers, got {text!r}") from None
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="2000-2005", help="eval seeds, A-B or A,B,...")
     ap.add_argument("--n", type=int, default=12, help="episodes per seed")
     ap.add_argument("--workers", type=int, default=2, help="processes")
-    ap.add_argument("--clean", type=_floats, default=[-1.0, -0.6, -0.3, 0.0])
-    ap.add_argument("--noisy", type=_floats, default=[0.0, 0.5, 1.0, 1.5])
+    ap.add_argument(
+        "--clean",
+        type=floats(name="--clean"),
+        default=(-1.0, -0.6, -0.3, 0.0),
+        help="presence thresholds tried as rendered",
+    )
+    ap.add_argument(
+        "--noisy",
+        type=floats(name="--noisy"),
+        default=(0.0, 0.5, 1.0, 1.5),
+        help="presence thresholds tried under --hard",
+    )
     ap.add_argument("--head", default=None, help="temporal head .npz (default: shipped)")
     args = ap.parse_args()
     seeds = parse_seeds(args.seeds)

@@ -232,12 +232,36 @@ def bench_dataset(args: argparse.Namespace | None = None) -> dict[str, Any]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``tacdex bench dataset`` / ``benchmarks/bench_dataset.py``."""
-    parser.add_argument("--episodes", type=int, default=None)
-    parser.add_argument("--frames", type=int, default=None)
-    parser.add_argument("--episodes-per-shard", type=int, default=None)
-    parser.add_argument("--sensor", default=None)
-    parser.add_argument("--image-scale", type=float, default=None)
-    parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--loader-keys", default=None)
-    parser.add_argument("--batch-size", type=int, default=None)
+    d = DEFAULTS
+    parser.add_argument(
+        "--episodes", type=int, default=None, help=f"episodes generated (default {d['episodes']})"
+    )
+    parser.add_argument(
+        "--frames", type=int, default=None, help=f"frames per episode (default {d['frames']})"
+    )
+    parser.add_argument(
+        "--episodes-per-shard",
+        type=int,
+        default=None,
+        help=f"episodes per HDF5 shard (default {d['episodes_per_shard']})",
+    )
+    parser.add_argument("--sensor", default=None, help=f"sensor preset (default {d['sensor']})")
+    parser.add_argument(
+        "--image-scale",
+        type=float,
+        default=None,
+        help=f"image size relative to the sensor's (default {d['image_scale']})",
+    )
+    parser.add_argument("--seed", type=int, default=None, help=f"seed (default {d['seed']})")
+    parser.add_argument(
+        "--loader-keys",
+        default=None,
+        help=f"comma-separated keys the loader reads (default {d['loader_keys']})",
+    )
+    parser.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        help=f"loader batch size (default {d['batch_size']})",
+    )
     parser.add_argument("--json", action="store_true", help="(default) print one JSON object")
