@@ -22,7 +22,10 @@ def quantile(values: np.ndarray, q: float, empty: float = 0.0) -> float:
     k = int(pos)
     if k + 1 >= n:
         return float(np.partition(values, k)[k])
-    lo, hi = np.partition(values, (k, k + 1))[[k, k + 1]]
+    # one selection, then the largest below it: a partition on two indices costs several
+    # times one on a single index (numpy sorts between them)
+    p = np.partition(values, k + 1)
+    lo, hi = p[: k + 1].max(), p[k + 1]
     return float(lo + (pos - k) * (hi - lo))
 
 
@@ -49,16 +52,13 @@ def median(values: np.ndarray) -> float:
     or the mean of the two middle ones in the array's float type (in float64 for integers);
     NaN if the array is empty or holds a NaN."""
     n = values.size
-    if n == 0:
+    if n == 0 or (values.dtype.kind == "f" and np.isnan(values).any()):
         return math.nan
     k = n // 2
+    p = np.partition(values, k)  # one index: see quantile
     if n % 2:
-        p = np.partition(values, (k, n - 1))  # n - 1: a NaN, if any, lands last
         mid = p[k]
     else:
-        p = np.partition(values, (k - 1, k, n - 1))
-        lo, hi = p[k - 1], p[k]
+        lo, hi = p[:k].max(), p[k]
         mid = (lo + hi) / 2 if values.dtype.kind == "f" else 0.5 * (float(lo) + float(hi))
-    if values.dtype.kind == "f" and math.isnan(p[-1]):
-        return math.nan
     return float(mid)

@@ -10,10 +10,12 @@ import pytest
 from tacdex.perception.order_stats import median, noise_floor, quantile
 
 
-@pytest.mark.parametrize("n", [1, 2, 11, 3811])
-def test_partial_sort_quantile_equals_numpy_percentile(n):
-    a = np.random.default_rng(n).random(n).astype(np.float32)
-    for q in (0.0, 0.5, 0.9, 1.0):
+@pytest.mark.parametrize("n", [1, 2, 11, 3811, 4740])
+@pytest.mark.parametrize("ties", [False, True])
+def test_partial_sort_quantile_equals_numpy_percentile(n, ties):
+    rng = np.random.default_rng(n)
+    a = (rng.integers(0, 5, n) if ties else rng.random(n)).astype(np.float32)
+    for q in (0.0, 0.1, 0.5, 0.6, 0.9, 0.95, 1.0):
         assert quantile(a, q) == pytest.approx(float(np.percentile(a, 100 * q)), abs=1e-6)
     assert quantile(a[:0], 0.5) == 0.0 and quantile(a[:0], 0.5, empty=-1.0) == -1.0
 
