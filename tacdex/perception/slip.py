@@ -456,11 +456,10 @@ class SlipDetector:
         pred = (p0 - old.centroid) @ rot_matrix(rot).T + old.centroid + contact_motion - p0
         est.contact_motion_px = (float(contact_motion[0]), float(contact_motion[1]))
         delta = p1 - p0
-        med = np.median(delta, axis=0)
-        est.marker_motion_px = (float(med[0]), float(med[1]))
-        obj_motion = float(np.median(np.linalg.norm(pred, axis=1)))
+        est.marker_motion_px = (median(delta[:, 0]), median(delta[:, 1]))
+        obj_motion = median(np.linalg.norm(pred, axis=1))
         speed = np.linalg.norm(delta, axis=1)
-        gel_motion = float(np.median(speed[speed >= np.median(speed)]))
+        gel_motion = median(speed[speed >= median(speed)])
         # over the window, markers moving much less than the fastest (stuck) ones slip
         top = float(np.percentile(speed, 90))
         inc_frac = float(np.mean(speed >= 0.6 * top)) if top > 0 else 1.0
