@@ -51,7 +51,7 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> tuple[dict[str, object
     ang, off, lat, cpu, stages = [], [], [], [], {}
     per_frame = []  # angle error (deg) per frame with a true line, NaN where none was found
     conf = np.zeros((4, 4), np.int64)
-    events = early = gradual = gradual_early = missed = line_frames = 0
+    events = early = phase_events = phase_early = missed = line_frames = 0
     for frames in episodes:
         estimator.reset()
         pred = []
@@ -81,8 +81,8 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> tuple[dict[str, object
         if event is not None:
             events += 1
             early += event.early
-            gradual += event.partial_phase
-            gradual_early += event.early and event.partial_phase
+            phase_events += event.partial_phase
+            phase_early += event.early and event.partial_phase
 
     def stats(v: list[float]) -> dict[str, float | None]:
         return {
@@ -98,8 +98,10 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> tuple[dict[str, object
         "partial_before_gross": None if not events else early / events,
         "gross_events": events,
         # the same over the events with a true partial-slip phase (evaluation.SlipEvent)
-        "partial_before_gross_with_partial_phase": None if not gradual else gradual_early / gradual,
-        "gross_events_with_partial_phase": gradual,
+        "partial_before_gross_with_partial_phase": None
+        if not phase_events
+        else phase_early / phase_events,
+        "gross_events_with_partial_phase": phase_events,
         "slip_confusion_rows_truth": conf.tolist(),
         "latency_ms_median": float(np.median(lat)),
         "latency_cpu_ms_median": float(np.median(cpu)),

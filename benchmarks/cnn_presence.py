@@ -30,7 +30,9 @@ from tacdex.perception.slip_fit import parse_seeds
 MEANS = ("slip_accuracy", "false_contact_rate", "flagged_early", "line_detection_rate")
 
 
-def _score(seed: int, n: int, hard: bool, logits: tuple[float, float] | None, head) -> dict:
+def _score(
+    seed: int, n: int, hard: bool, logits: tuple[float, float] | None, head: str | None
+) -> dict:
     import torch
 
     from tacdex.perception.cnn.estimator import PRESENCE_LOGITS, CNNEstimator

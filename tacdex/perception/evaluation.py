@@ -65,8 +65,8 @@ class _Acc:
     leads_ms: list[float] = field(default_factory=list)
     events: int = 0
     early: int = 0
-    gradual: int = 0  # events with a true partial-slip phase
-    gradual_early: int = 0
+    phase_events: int = 0  # events with a true partial-slip phase
+    phase_early: int = 0
     latency: dict[str, list[float]] = field(default_factory=dict)
     worst: list[tuple[float, int, int]] = field(default_factory=list)
     clear_frames: int = 0
@@ -102,10 +102,10 @@ def _episode(
     event = slip_event([int(f.slip_state) for f in frames], pred)
     if event is not None:
         acc.events += 1
-        acc.gradual += event.partial_phase
+        acc.phase_events += event.partial_phase
         if event.early:
             acc.early += 1
-            acc.gradual_early += event.partial_phase
+            acc.phase_early += event.partial_phase
             acc.leads_ms.append((frames[event.onset].t_s - frames[event.flagged].t_s) * 1e3)
     return pred
 
@@ -242,10 +242,10 @@ def evaluate(
             "fraction_detected_before_gross": None if acc.events == 0 else acc.early / acc.events,
             "events": acc.events,
             # the same over the events with a true partial-slip phase (see SlipEvent)
-            "events_with_partial_phase": acc.gradual,
+            "events_with_partial_phase": acc.phase_events,
             "fraction_detected_before_gross_with_partial_phase": None
-            if acc.gradual == 0
-            else acc.gradual_early / acc.gradual,
+            if acc.phase_events == 0
+            else acc.phase_early / acc.phase_events,
         },
         "latency_ms": {k: {"median": float(np.median(v))} for k, v in acc.latency.items()},
         "no_contact": {
