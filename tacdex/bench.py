@@ -13,7 +13,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     bsub.required = True
     r = bsub.add_parser("render", help="sensor render fps vs pybullet's camera")
     r.add_argument("--json", action="store_true", help="print one JSON object (the default)")
-    r.add_argument("--sensor", choices=["gelslim3", "gelsight_mini"], default="gelslim3")
+    r.add_argument(
+        "--sensor",
+        choices=["gelslim3", "gelsight_mini"],
+        default="gelslim3",
+        help="sensor model to render (default gelslim3)",
+    )
     r.add_argument("--repeats", type=int, default=3, help="repeats; the best is kept")
     r.set_defaults(func=_render)
     d = bsub.add_parser("dataset", help="dataset generation, processing and loading speed")

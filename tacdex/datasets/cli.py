@@ -155,14 +155,29 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="local process pool (default) or Ray (default when --ray-address is given)",
     )
     g.add_argument("--ray-address", default=None, help="Ray cluster address (implies ray)")
-    g.add_argument("--episodes-per-shard", type=_int, default=4)
+    g.add_argument(
+        "--episodes-per-shard",
+        type=_int,
+        default=4,
+        help="episodes per HDF5 shard, the unit of work and of resume (default 4)",
+    )
     g.add_argument("--frames", type=_int, default=24, help="frames per episode")
-    g.add_argument("--sensor", choices=sorted(SENSORS), default="gelslim3")
+    g.add_argument(
+        "--sensor",
+        choices=sorted(SENSORS),
+        default="gelslim3",
+        help="sensor model (default gelslim3)",
+    )
     g.add_argument("--image-scale", type=float, default=1.0, help="resolution factor in [0.05, 1]")
     g.add_argument(
         "--no-randomisation", action="store_true", help="clean images (no noise / lighting)"
     )
-    g.add_argument("--compression", choices=("lzf", "gzip", "none"), default="lzf")
+    g.add_argument(
+        "--compression",
+        choices=("lzf", "gzip", "none"),
+        default="lzf",
+        help="compression of the depth, mask and label arrays (default lzf)",
+    )
     g.add_argument(
         "--image-compression",
         choices=("lzf", "gzip", "none"),
@@ -190,7 +205,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", required=True, help="results file (RESULTS.h5)")
     r.add_argument("--reference", default=None, help="no-contact image (images / video)")
     r.add_argument("--mm-per-px", type=float, default=0.106, help="image scale (images/video)")
-    r.add_argument("--workers", type=_int, default=min(2, os.cpu_count() or 1))
+    r.add_argument(
+        "--workers",
+        type=_int,
+        default=min(2, os.cpu_count() or 1),
+        help="processes, one episode a task (default: 2, or 1 on a one-core machine)",
+    )
     r.add_argument(
         "--estimator",
         choices=("opencv", "cnn"),

@@ -24,7 +24,12 @@ def register(sub: argparse._SubParsersAction) -> None:
             "press; save every frame (rgb, depth, markers, ground truth) to an .npz."
         ),
     )
-    r.add_argument("--object", required=True, choices=["box", "cylinder", "sphere"])
+    r.add_argument(
+        "--object",
+        required=True,
+        choices=["box", "cylinder", "sphere"],
+        help="object pressed into the gel",
+    )
     r.add_argument(
         "--size-mm",
         required=True,
@@ -74,8 +79,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     r.add_argument("--noise", action="store_true", help="sensor noise, vignetting, uneven light")
     r.add_argument("--seed", type=int, default=0, metavar="S", help="seed of all randomness")
-    r.add_argument("--sensor", choices=["gelslim3", "gelsight_mini"], default="gelslim3")
-    r.add_argument("--out", required=True, type=Path, metavar="FILE.npz")
+    r.add_argument(
+        "--sensor",
+        choices=["gelslim3", "gelsight_mini"],
+        default="gelslim3",
+        help="sensor model (default gelslim3: 427 x 320 px at 0.106 mm/px)",
+    )
+    r.add_argument(
+        "--out", required=True, type=Path, metavar="FILE.npz", help="frames file to write"
+    )
     r.add_argument("--rrd", type=Path, metavar="FILE.rrd", help="also log the sequence to rerun")
     r.set_defaults(func=_render)
 

@@ -227,9 +227,19 @@ def register(sub) -> None:
     psub.required = True
 
     t = psub.add_parser("track", help="closed-loop tracking run; prints the figures")
-    t.add_argument("--controller", choices=("miqp", "fom", "lms"), required=True)
+    t.add_argument(
+        "--controller",
+        choices=("miqp", "fom", "lms"),
+        required=True,
+        help="miqp (hybrid MPC over contact modes), fom (family of modes) or lms "
+        "(learned mode schedule)",
+    )
     src = t.add_mutually_exclusive_group(required=True)
-    src.add_argument("--trajectory", choices=("line", "eight", "circle", "square"))
+    src.add_argument(
+        "--trajectory",
+        choices=("line", "eight", "circle", "square"),
+        help="built-in reference trajectory",
+    )
     src.add_argument(
         "--reference",
         metavar="FILE.csv",
@@ -288,8 +298,17 @@ def register(sub) -> None:
         help="comma list of: initial_state, contact_mode, frequency, velocity, "
         "horizon, friction, curvature (default all)",
     )
-    s.add_argument("--controllers", default="fom,lms,miqp")
-    s.add_argument("--plant", choices=("pybullet", "model"), default="pybullet")
+    s.add_argument(
+        "--controllers",
+        default="fom,lms,miqp",
+        help="comma list of controllers to compare (default fom,lms,miqp)",
+    )
+    s.add_argument(
+        "--plant",
+        choices=("pybullet", "model"),
+        default="pybullet",
+        help="plant to run on (default pybullet: real model mismatch)",
+    )
     s.add_argument("--out", default="push_study", help="folder for the table and plots")
     s.add_argument("--quick", action="store_true", help="fewer values and shorter runs")
     s.add_argument(
@@ -299,13 +318,21 @@ def register(sub) -> None:
         metavar="S",
         help="run length of each case (default 6 s, quick 3 s)",
     )
-    s.add_argument("--miqp-time-limit", type=float, default=None, metavar="S")
-    s.add_argument("--json", action="store_true")
+    s.add_argument(
+        "--miqp-time-limit",
+        type=float,
+        default=None,
+        metavar="S",
+        help="MIQP solver time limit per step (s; bnb default 0.02)",
+    )
+    s.add_argument("--json", action="store_true", help="print the table as one JSON object")
     s.set_defaults(func=cmd_study)
 
     r = psub.add_parser("train-lms", help="train the LMS classifier on MIQP solutions")
-    r.add_argument("--samples", type=int, default=400)
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument(
+        "--samples", type=int, default=400, help="MIQP-labelled states (default 400, >= 8)"
+    )
+    r.add_argument("--seed", type=int, default=0, help="seed of the sampled states")
     r.add_argument("--workers", type=int, default=1, help="processes for the MIQP labels")
     r.add_argument(
         "--family-size",
@@ -313,8 +340,17 @@ def register(sub) -> None:
         default=3,
         help="schedules to choose from (> 3 learns extra ones from MIQP)",
     )
-    r.add_argument("--dt", type=float, default=None)
-    r.add_argument("--horizon", type=int, default=None)
+    from tacdex.control.pusher_slider.params import MPCConfig
+
+    r.add_argument(
+        "--dt", type=float, default=None, help=f"controller period h (s, default {MPCConfig.dt})"
+    )
+    r.add_argument(
+        "--horizon",
+        type=int,
+        default=None,
+        help=f"MPC horizon N (steps, default {MPCConfig.horizon})",
+    )
     r.add_argument("--out", default=None, help="model file (default: the shipped one)")
     r.add_argument(
         "--cache",
@@ -322,5 +358,5 @@ def register(sub) -> None:
         metavar="FILE.npz",
         help="keep/reuse the MIQP-labelled states (skips the solves when it matches)",
     )
-    r.add_argument("--json", action="store_true")
+    r.add_argument("--json", action="store_true", help="print the report as one JSON object")
     r.set_defaults(func=cmd_train_lms)
