@@ -3,10 +3,25 @@
 from __future__ import annotations
 
 import math
+import os
 
 import pytest
 
+from tacdex.perception.cnn.onnx_cache import CACHE_ENV
 from tacdex.sim import ImageOptions, ScriptedPress, render_scripted
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _onnx_cache(tmp_path_factory):
+    """The session's own cache of exported CNN graphs (never the user's; subprocesses
+    started by tests inherit it)."""
+    saved = os.environ.get(CACHE_ENV)
+    os.environ[CACHE_ENV] = str(tmp_path_factory.mktemp("cache"))
+    yield
+    if saved is None:
+        os.environ.pop(CACHE_ENV, None)
+    else:
+        os.environ[CACHE_ENV] = saved
 
 
 @pytest.fixture(scope="session")

@@ -9,6 +9,9 @@ dict of absolute figures and ratios against the single-worker baselines of the s
 Rates are given overall (wall time of the whole call, worker start-up included: about a
 second to spawn and import per pool) and steady-state (``steady_*``: after each worker's
 first result, which is what a long run sees); the loader is timed on its second pass.
+``processing_cnn.onnx_cache`` says whether the CNN workers started from cached ONNX graphs
+(``warm``; :mod:`tacdex.perception.cnn.onnx_cache`), exported them (``cold``: the first
+run on a machine) or ran with the cache off.
 """
 
 from __future__ import annotations
@@ -188,6 +191,8 @@ def bench_dataset(args: argparse.Namespace | None = None) -> dict[str, Any]:
         root = Path(tmp) / "w1"
         for family, key in (("opencv", "processing"), ("cnn", "processing_cnn")):
             proc: dict[str, Any] = {"estimator": family}
+            if family == "cnn":  # whether its workers start from cached ONNX graphs
+                proc["onnx_cache"] = _onnx_cache_state()
             for workers in (1, 2):
                 summary = process_dataset(
                     root,
@@ -228,6 +233,18 @@ def bench_dataset(args: argparse.Namespace | None = None) -> dict[str, Any]:
         "loader_in_process_ge_1000_sps": load["num_workers_0"]["samples_per_s"] >= 1000,
     }
     return out
+
+
+def _onnx_cache_state() -> str:
+    """``warm`` when both shipped CNN graphs are in the ONNX cache, ``off`` when the cache
+    is turned off, else ``cold`` (the first worker exports and caches them)."""
+    from tacdex.perception.cnn import onnx_cache
+    from tacdex.perception.cnn.estimator import SHIPPED
+
+    if onnx_cache.cache_dir() is None:
+        return "off"
+    warm = all(onnx_cache.read(path, kind) is not None for kind, path in SHIPPED.items())
+    return "warm" if warm else "cold"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -13,6 +13,7 @@ from tacdex.errors import ConfigError
 from tacdex.perception.cnn import runtime
 from tacdex.perception.cnn.estimator import CNNEstimator
 from tacdex.perception.cnn.models import CONTACT_OUTPUTS, ContactCNN, SlipCNN
+from tacdex.perception.cnn.onnx_cache import CACHE_ENV
 
 
 @pytest.mark.parametrize("cls", [ContactCNN, SlipCNN])
@@ -46,7 +47,7 @@ def test_the_estimates_do_not_depend_on_the_runtime(box_edge_slide):
         results[backend] = [est.estimate(f) for f in frames[:12]]
         est._reference(frames[0].rgb_ref)
         x = np.stack([est.pre.inputs(est._half(f.rgb))[0] for f in frames[:12]])
-        outputs[backend] = est.contact_outputs(x).numpy()
+        outputs[backend] = est.contact_outputs(x)
     # the networks agree to float32 round-off ...
     np.testing.assert_allclose(outputs["onnxruntime"], outputs["torchscript"], rtol=0, atol=1e-5)
     for a, b in zip(results["onnxruntime"], results["torchscript"], strict=True):
@@ -92,6 +93,7 @@ def test_auto_falls_back_to_torchscript_when_the_export_fails(monkeypatch):
 
 
 def test_the_estimator_names_both_runtimes_when_one_model_fell_back(monkeypatch):
+    monkeypatch.setenv(CACHE_ENV, "")  # no cached graph: both models are exported
     real = runtime.onnx_bytes
 
     def slip_fails(model, *args, **kwargs):

@@ -19,11 +19,9 @@ import torch
 from torch import nn
 
 from tacdex.errors import InputError
+from tacdex.perception.cnn.layout import CHECKPOINT_VERSION, FORMAT
 from tacdex.perception.cnn.models import MODEL_KINDS
 
-#: Format version; a checkpoint of another version is refused with a clear error.
-CHECKPOINT_VERSION = 1
-FORMAT = "tacdex-cnn"
 _SAFETENSORS_MAGIC_MAX = 100_000_000
 
 

@@ -23,7 +23,9 @@ norm folded, see :mod:`tacdex.perception.cnn.runtime`). Batches of frames
 
 :func:`~tacdex.perception.estimator.load_estimator` (re-exported here) picks a family by
 name (``opencv`` or ``cnn``), as the ``--estimator`` flag of ``tacdex estimate`` / ``eval`` /
-``dataset process`` does; it imports this module, and torch, only for ``cnn``.
+``dataset process`` does; it imports this module only for ``cnn``. torch is imported only
+to build a model: on ONNX Runtime a checkpoint run before starts from its cached graph
+(:func:`~tacdex.perception.cnn.runtime.load_model`), with numpy arrays in and out.
 """
 
 from __future__ import annotations
@@ -32,16 +34,14 @@ import math
 import time
 from collections import deque
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-import torch
 
 from tacdex.errors import ConfigError, InputError
-from tacdex.perception.cnn.checkpoint import load_checkpoint
 from tacdex.perception.cnn.flow import MarkerFlow
-from tacdex.perception.cnn.losses import split_contact
-from tacdex.perception.cnn.models import CONTACT_TYPES
+from tacdex.perception.cnn.layout import check_input_shape, split_contact
 from tacdex.perception.cnn.preprocess import (
     CLIP,
     CONTACT_SIZE,
@@ -53,9 +53,14 @@ from tacdex.perception.cnn.preprocess import (
     slip_input,
 )
 from tacdex.perception.cnn.refine import LineRefiner
-from tacdex.perception.cnn.runtime import compile_model
+from tacdex.perception.cnn.runtime import LoadedModel, load_model
 from tacdex.perception.cnn.slip_temporal import TemporalSlip
-from tacdex.perception.contact import ContactEstimate, EllipseEstimate, LineEstimate
+from tacdex.perception.contact import (
+    CONTACT_TYPES,
+    ContactEstimate,
+    EllipseEstimate,
+    LineEstimate,
+)
 from tacdex.perception.estimator import (  # noqa: F401 - load_estimator & co. re-exported
     ESTIMATOR_NAMES,
     Estimate,
@@ -67,6 +72,9 @@ from tacdex.perception.io import reference_key, validate_inputs, validate_mm_per
 from tacdex.perception.markers import MarkerTrack, MarkerTracker, detect_markers
 from tacdex.perception.slip import SlipEstimate
 from tacdex.sim.frame import SlipState
+
+if TYPE_CHECKING:  # the models run as numpy arrays in and out; torch only builds them
+    import torch
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 #: the shipped checkpoints (``benchmarks/train_shipped_cnn.sh`` produces them)
@@ -196,20 +204,22 @@ class CNNEstimator(Estimator):
             raise ConfigError("slip_switch", slip_switch, "a probability in (0, 1]")
         self.slip_switch = float(slip_switch)
         self._belief: np.ndarray | None = None
-        self.contact_model, self.contact_meta = load_checkpoint(
-            contact_path or SHIPPED["contact"], "contact"
+        self._contact: LoadedModel = load_model(
+            contact_path or SHIPPED["contact"], "contact", backend
         )
-        self.slip_model, self.slip_meta = load_checkpoint(slip_path or SHIPPED["slip"], "slip")
-        self._contact_fast, contact_rt = compile_model(self.contact_model, backend)
-        self._slip_fast, slip_rt = compile_model(self.slip_model, backend)
+        self._slip: LoadedModel = load_model(slip_path or SHIPPED["slip"], "slip", backend)
+        self.contact_meta = self._contact.info.meta
+        self.slip_meta = self._slip.info.meta
+        self._contact_fast, self._slip_fast = self._contact.run, self._slip.run
         # ``auto`` falls back per model; name both when they ended up on different runtimes
+        contact_rt, slip_rt = self._contact.backend, self._slip.backend
         self.backend = contact_rt if contact_rt == slip_rt else f"{contact_rt}+{slip_rt}"
         self.min_markers = min_markers
         self.refiner = LineRefiner() if refine else None
         self.verify_lines = bool(verify_lines)
         self.pre = Preprocessor(CONTACT_SIZE)
         # the slip model's marker-flow channels, tracked on the half-resolution frames
-        self._flow = MarkerFlow(CONTACT_SIZE, min_markers) if self.slip_model.flow else None
+        self._flow = MarkerFlow(CONTACT_SIZE, min_markers) if self._slip.info.flow else None
         self._tracker: MarkerTracker | None = None
         self._ref_key: tuple | None = None
         self._ref_half: np.ndarray | None = None
@@ -279,16 +289,23 @@ class CNNEstimator(Estimator):
             )
         return tracker.track(pts)
 
-    def contact_outputs(self, inputs: np.ndarray) -> torch.Tensor:
-        """Raw contact-model outputs for a (B, 4, S, S) batch of preprocessed inputs."""
-        x = torch.from_numpy(np.ascontiguousarray(inputs, np.float32))
-        if x.ndim != 4 or tuple(x.shape[1:]) != (
-            self.contact_model.channels,
-            self.contact_model.size,
-            self.contact_model.size,
-        ):
-            self.contact_model(x)  # raises the model's InputError
-        return torch.from_numpy(self._contact_fast(x.numpy()))
+    @property
+    def contact_model(self) -> torch.nn.Module:
+        """The contact model as a torch module (built, and torch imported, on first use)."""
+        return self._contact.module()
+
+    @property
+    def slip_model(self) -> torch.nn.Module:
+        """The slip model as a torch module (built, and torch imported, on first use)."""
+        return self._slip.module()
+
+    def contact_outputs(self, inputs: np.ndarray) -> np.ndarray:
+        """Raw contact-model outputs (B, ``CONTACT_OUTPUTS``) float32 for a (B, 4, S, S)
+        batch of preprocessed inputs."""
+        x = np.ascontiguousarray(inputs, np.float32)
+        info = self._contact.info
+        check_input_shape(x.shape, info.channels, info.size, "ContactCNN")
+        return self._contact_fast(x)
 
     def slip_probabilities(self, inputs: np.ndarray) -> np.ndarray:
         """Slip-state probabilities (B, 4) for a (B, C, S, S) batch of slip inputs.
@@ -306,7 +323,7 @@ class CNNEstimator(Estimator):
         return float(np.interp(noise, PRESENCE_NOISE, self.presence_logits))
 
     def decode_contact(
-        self, out: torch.Tensor, shape: tuple[int, int], mm_per_px: float, noise: float = 0.0
+        self, out: np.ndarray, shape: tuple[int, int], mm_per_px: float, noise: float = 0.0
     ) -> ContactEstimate:
         """A :class:`ContactEstimate` from one row of contact-model outputs of a frame of
         ``noise`` level (:meth:`presence_threshold`; 0: a clean image)."""
@@ -483,7 +500,7 @@ class CNNEstimator(Estimator):
     ) -> tuple[list[ContactEstimate], np.ndarray]:
         frames, halves, ref_half, xs, feats = self._batch_inputs(rgbs, rgb_ref, flow)
         ref = validate_pair(rgb_ref, rgb_ref)[1]
-        outs = torch.cat(
+        outs = np.concatenate(
             [self.contact_outputs(xs[i : i + batch]) for i in range(0, len(xs), batch)]
         )
         shape = frames[0].shape[:2]

@@ -14,25 +14,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from tacdex.perception.cnn.models import CONTACT_TYPES, N_REG
+from tacdex.perception.cnn.layout import (  # noqa: F401 - split_contact re-exported
+    LOGVAR_MAX,
+    LOGVAR_MIN,
+    N_REG,
+    split_contact,
+)
 
-LOGVAR_MIN, LOGVAR_MAX = -14.0, 4.0
 #: weight of the squared-error term of each regressed value (line terms matter most)
 REG_WEIGHTS = (4.0, 4.0, 8.0, 8.0, 1.0, 2.0, 2.0, 0.5)
-
-
-def split_contact(out: torch.Tensor | np.ndarray) -> tuple:
-    """(presence logit (B,), type logits (B, 4), values (B, 8), log-variances (B, 8)).
-
-    Takes a torch tensor (training) or a numpy array (inference) and returns the same kind.
-    """
-    nt = len(CONTACT_TYPES)
-    lv = out[:, 1 + nt + N_REG :]
-    if isinstance(lv, torch.Tensor):
-        lv = lv.clamp(LOGVAR_MIN, LOGVAR_MAX)
-    else:
-        lv = np.clip(lv, LOGVAR_MIN, LOGVAR_MAX)
-    return out[:, 0], out[:, 1 : 1 + nt], out[:, 1 + nt : 1 + nt + N_REG], lv
 
 
 def contact_loss(out: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -7,7 +7,8 @@ Both take the tensors of :mod:`tacdex.perception.cnn.preprocess` and check them
 ContactCNN output (B, ``CONTACT_OUTPUTS``), see :data:`CONTACT_FIELDS`: presence logit,
 four contact-type logits (none, point, line, patch), the line (sin 2a, cos 2a, p0x, p0y,
 length: canvas units, see ``preprocess.line_labels``), centroid (x, y) and log area
-(canvas units), then one log-variance per regressed value (a Gaussian likelihood head:
+(canvas units), then one log-variance per regressed value (the layout:
+:mod:`~tacdex.perception.cnn.layout`) (a Gaussian likelihood head:
 ``exp(logvar / 2)`` is the predicted 1-sigma uncertainty).
 
 SlipCNN output (B, 4): logits of none / stick / partial / gross. Its input is the clip's image
@@ -20,6 +21,13 @@ import torch
 from torch import nn
 
 from tacdex.errors import ConfigError, InputError
+from tacdex.perception.cnn.layout import (  # noqa: F401 - the layout, re-exported
+    CONTACT_OUTPUTS,
+    N_REG,
+    REGRESSION_FIELDS,
+    SLIP_CLASSES,
+    check_input_shape,
+)
 from tacdex.perception.cnn.preprocess import (
     CONTACT_CHANNELS,
     CONTACT_SIZE,
@@ -27,22 +35,7 @@ from tacdex.perception.cnn.preprocess import (
     SLIP_FLOW_INPUT_CHANNELS,
     SLIP_SIZE,
 )
-from tacdex.perception.contact import CONTACT_TYPES  # the type outputs, in this order
-
-#: regressed values of the contact model, in output order
-REGRESSION_FIELDS: tuple[str, ...] = (
-    "sin2",
-    "cos2",
-    "p0x",
-    "p0y",
-    "length",
-    "cx",
-    "cy",
-    "log_area",
-)
-N_REG = len(REGRESSION_FIELDS)
-CONTACT_OUTPUTS = 1 + len(CONTACT_TYPES) + 2 * N_REG
-SLIP_CLASSES = 4
+from tacdex.perception.contact import CONTACT_TYPES  # noqa: F401 - the type outputs, in order
 
 
 def check_input(x: torch.Tensor, channels: int, size: int, what: str) -> None:
@@ -51,11 +44,7 @@ def check_input(x: torch.Tensor, channels: int, size: int, what: str) -> None:
         raise InputError(f"{what} input must be a torch.Tensor, got {type(x).__name__}")
     if x.dtype not in (torch.float32, torch.float64, torch.float16, torch.bfloat16):
         raise InputError(f"{what} input must be a float tensor, got {x.dtype}")
-    if x.ndim != 4 or x.shape[1] != channels or x.shape[2] != size or x.shape[3] != size:
-        raise InputError(
-            f"{what} input must have shape (B, {channels}, {size}, {size}) (see "
-            f"tacdex.perception.cnn.preprocess), got {tuple(x.shape)}"
-        )
+    check_input_shape(tuple(x.shape), channels, size, what)
     if not bool(torch.isfinite(x).all()):
         raise InputError(f"{what} input contains non-finite values (NaN or inf)")
 
