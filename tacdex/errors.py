@@ -69,3 +69,9 @@ class DatasetError(TacdexError, RuntimeError):
     def __init__(self, message: str, *, path: Any = None) -> None:
         self.path = path
         super().__init__(message if path is None else f"{path}: {message}")
+
+
+class WorkerError(TacdexError, RuntimeError):
+    """A worker process died before finishing its task, or a parallel call was made while
+    a worker process was starting (a script without an ``if __name__ == "__main__":``
+    guard; see :mod:`tacdex.workers`)."""

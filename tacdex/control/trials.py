@@ -11,7 +11,7 @@ so the modes are compared on identical draws.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -160,8 +160,13 @@ def summarise(results: list[ExecutionResult]) -> dict[str, object]:
 
 
 def _trial(config: TrialConfig, i: int) -> ExecutionResult:
-    """Trial ``i`` of ``config`` (a top-level function, for worker processes)."""
+    """Trial ``i`` of ``config``."""
     return run_one(config.primitive, config.feedback, config.seed, config, i)
+
+
+def _trial_task(task: tuple[TrialConfig, int]) -> ExecutionResult:
+    """:func:`_trial` of a ``(config, i)`` task (a top-level function, for worker processes)."""
+    return _trial(*task)
 
 
 def run_trials(
@@ -179,24 +184,17 @@ def run_trials(
         raise ConfigError("workers", workers, "an integer in [1, 256]")
     results = []
     if workers == 1:
-        done = (_trial(config, i) for i in range(config.n))
-        pool = None
+        done: Iterator[ExecutionResult] = (_trial(config, i) for i in range(config.n))
     else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
+        from tacdex.workers import check_not_bootstrapping, run_in_workers
 
-        pool = ProcessPoolExecutor(
-            min(workers, config.n), mp_context=multiprocessing.get_context("spawn")
-        )
-        done = pool.map(_trial, [config] * config.n, range(config.n))
-    try:
-        for i, r in enumerate(done):
-            results.append(r)
-            if progress is not None:
-                progress(i, r)
-    finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
+        check_not_bootstrapping("tacdex.control.trials.run_trials")
+        tasks = [(config, i) for i in range(config.n)]
+        done = run_in_workers(_trial_task, tasks, workers, ordered=True)
+    for i, r in enumerate(done):
+        results.append(r)
+        if progress is not None:
+            progress(i, r)
     out = summarise(results)
     out.update({"primitive": config.primitive, "feedback": config.feedback, "seed": config.seed})
     return out, results

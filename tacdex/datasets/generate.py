@@ -32,6 +32,8 @@ from tacdex.datasets.schema import (
 )
 from tacdex.datasets.shard import TMP_MARKER, ShardReader, ShardWriter, atomic_write_text
 from tacdex.errors import ConfigError, DatasetError
+from tacdex.workers import check_not_bootstrapping, run_in_workers
+from tacdex.workers import single_threaded_children as single_threaded_children  # re-export
 
 BACKENDS: tuple[str, ...] = ("local", "ray")
 LOCK_FILE = ".lock"
@@ -205,28 +207,6 @@ def prepare_folder(out: Path, config: GeneratorConfig) -> None:
     atomic_write_text(marker, json.dumps(text, indent=1) + "\n")
 
 
-#: Thread-pool variables set to 1 for spawned workers: each worker is one core's worth of
-#: work; BLAS / OpenMP threads on top of that fight over the cores (measured here: a single
-#: generation worker burnt 1.6 s of CPU per second of wall time, and 2 workers gained 12 %
-#: instead of 57 %).
-THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-@contextlib.contextmanager
-def single_threaded_children() -> Iterator[None]:
-    """Processes started inside this context get one BLAS / OpenMP thread each."""
-    saved = {k: os.environ.get(k) for k in THREAD_ENV}
-    os.environ.update({k: "1" for k in THREAD_ENV})
-    try:
-        yield
-    finally:
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
-
-
 @contextlib.contextmanager
 def _folder_lock(out: Path) -> Iterator[None]:
     with open(out / LOCK_FILE, "w") as f:
@@ -257,13 +237,7 @@ def _results(
         finally:
             pool.terminate()
         return
-    import multiprocessing
-
-    ctx = multiprocessing.get_context("spawn")
-    with single_threaded_children():
-        pool = ctx.Pool(processes=min(workers, len(tasks)), initializer=_init_worker)
-    with pool:
-        yield from pool.imap_unordered(_run_task, tasks)
+    yield from run_in_workers(_run_task, tasks, workers, initializer=_init_worker)
 
 
 def generate_dataset(
@@ -292,6 +266,7 @@ def generate_dataset(
     Returns:
         The manifest.
     """
+    check_not_bootstrapping("tacdex.datasets.generate_dataset")
     if not (isinstance(workers, int) and 1 <= workers <= 1024):
         raise ConfigError("workers", workers, "an integer in [1, 1024]")
     if backend not in BACKENDS:

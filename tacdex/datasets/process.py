@@ -37,6 +37,7 @@ from tacdex.datasets.manifest import load_manifest
 from tacdex.datasets.schema import RESULTS_FORMAT, SCHEMA_VERSION
 from tacdex.datasets.shard import ShardReader, fsync_path, temp_path
 from tacdex.errors import ConfigError, DatasetError, InputError
+from tacdex.workers import check_not_bootstrapping, run_in_workers
 
 EstimatorFactory = Callable[[], FrameEstimator]
 
@@ -92,17 +93,9 @@ def _run_tasks(
             for reader in _worker.pop("readers", {}).values():
                 reader.close()
         return
-    import multiprocessing
-
-    from tacdex.datasets.generate import single_threaded_children
-
-    ctx = multiprocessing.get_context("spawn")
-    with single_threaded_children():
-        pool = ctx.Pool(workers, initializer=_init_worker, initargs=(factory,))
-    with pool:
-        yield from pool.imap_unordered(
-            _episode_task, tasks, chunksize=max(1, len(tasks) // (8 * workers))
-        )
+    yield from run_in_workers(
+        _episode_task, tasks, workers, initializer=_init_worker, initargs=(factory,)
+    )
 
 
 def _slip_network_attr(factory: object) -> dict[str, str]:
@@ -170,6 +163,7 @@ def process_dataset(
         after the first result, i.e. without the worker start-up), the output paths and,
         with ``report``, the report's metrics.
     """
+    check_not_bootstrapping("tacdex.datasets.process_dataset")
     if not (isinstance(workers, int) and 1 <= workers <= 256):
         raise ConfigError("workers", workers, "an integer in [1, 256]")
     estimator = estimator or EstimatorFamily("opencv")

@@ -1,0 +1,94 @@
+"""Worker processes: the spawned process pools of the dataset commands and the trials.
+
+Every pool here starts its processes with ``spawn`` (a fresh interpreter each: no state,
+threads or pybullet connections inherited from the caller) and one BLAS / OpenMP thread
+each (:func:`single_threaded_children`). A spawned process re-imports the main module, so
+a script that calls a parallel tacdex function at its top level without an ``if __name__
+== "__main__":`` guard would start it again in every worker: :func:`check_not_bootstrapping`
+turns that into a clear error in the worker, and a worker that dies turns into a
+:class:`~tacdex.errors.WorkerError` in the caller instead of a pool that waits forever.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, TypeVar
+
+from tacdex.errors import WorkerError
+
+T = TypeVar("T")
+
+#: Thread-pool variables set to 1 for spawned workers: each worker is one core's worth of
+#: work; BLAS / OpenMP threads on top of that fight over the cores (measured here: a single
+#: generation worker burnt 1.6 s of CPU per second of wall time, and 2 workers gained 12 %
+#: instead of 57 %).
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+_GUARD = (
+    "a script that runs tacdex in worker processes must start it under "
+    '`if __name__ == "__main__":` (each spawned worker imports the script again)'
+)
+
+
+@contextlib.contextmanager
+def single_threaded_children() -> Iterator[None]:
+    """Processes started inside this context get one BLAS / OpenMP thread each."""
+    saved = {k: os.environ.get(k) for k in THREAD_ENV}
+    os.environ.update({k: "1" for k in THREAD_ENV})
+    try:
+        yield
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
+def check_not_bootstrapping(what: str) -> None:
+    """Raise :class:`WorkerError` when called while this process is a spawned worker
+    still importing its parent's main module (``what`` names the call)."""
+    if getattr(multiprocessing.current_process(), "_inheriting", False):
+        raise WorkerError(f"{what} was called while a worker process was starting: {_GUARD}")
+
+
+def run_in_workers(
+    fn: Callable[[Any], T],
+    tasks: Iterable[Any],
+    workers: int,
+    *,
+    initializer: Callable[..., None] | None = None,
+    initargs: tuple = (),
+    ordered: bool = False,
+) -> Iterator[T]:
+    """``fn(task)`` for every task in ``workers`` spawned processes.
+
+    Results come as they finish (``ordered``: in task order). A worker that dies (killed,
+    out of memory, or a script without a main guard) raises :class:`WorkerError`; an
+    exception raised by ``fn`` reaches the caller as itself. Tasks not started yet are
+    cancelled when the caller stops early.
+    """
+    tasks = list(tasks)
+    if not tasks:
+        return
+    ctx = multiprocessing.get_context("spawn")
+    with single_threaded_children():  # the processes start as tasks are submitted
+        pool = ProcessPoolExecutor(
+            min(workers, len(tasks)), mp_context=ctx, initializer=initializer, initargs=initargs
+        )
+        futures = [pool.submit(fn, task) for task in tasks]
+    try:
+        for future in futures if ordered else as_completed(futures):
+            yield future.result()
+    except BrokenProcessPool as exc:
+        raise WorkerError(
+            f"a worker process died before finishing its task ({exc}); if this is a script, "
+            f"{_GUARD}"
+        ) from None
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
