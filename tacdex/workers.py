@@ -11,9 +11,11 @@ turns that into a clear error in the worker, and a worker that dies turns into a
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import multiprocessing
 import os
+import sys
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -71,7 +73,8 @@ def run_in_workers(
     Results come as they finish (``ordered``: in task order). A worker that dies (killed,
     out of memory, or a script without a main guard) raises :class:`WorkerError`; an
     exception raised by ``fn`` reaches the caller as itself. Tasks not started yet are
-    cancelled when the caller stops early.
+    cancelled when the caller stops early. A worker ends at once when the pool is done
+    with it (:func:`_exit_now`), as :class:`multiprocessing.pool.Pool` terminates its own.
     """
     tasks = list(tasks)
     if not tasks:
@@ -79,7 +82,10 @@ def run_in_workers(
     ctx = multiprocessing.get_context("spawn")
     with single_threaded_children():  # the processes start as tasks are submitted
         pool = ProcessPoolExecutor(
-            min(workers, len(tasks)), mp_context=ctx, initializer=initializer, initargs=initargs
+            min(workers, len(tasks)),
+            mp_context=ctx,
+            initializer=_start_worker,
+            initargs=(initializer, initargs),
         )
         futures = [pool.submit(fn, task) for task in tasks]
     try:
@@ -92,3 +98,21 @@ def run_in_workers(
         ) from None
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _start_worker(initializer: Callable[..., None] | None, initargs: tuple) -> None:
+    """A worker's set-up: it ends at once when its tasks are done (:func:`_exit_now`),
+    then ``initializer``."""
+    atexit.register(_exit_now)
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def _exit_now() -> None:
+    """End a finished worker without tearing its interpreter down: the pool holds its
+    results, and the teardown (the estimators' compiled loops, pybullet, OpenCV) took
+    0.5-1 s of CPU per worker, in every call."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(0)
