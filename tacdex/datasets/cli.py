@@ -102,7 +102,7 @@ def cmd_process(args: argparse.Namespace) -> int:
     from tacdex.datasets.estimators import EstimatorFamily
     from tacdex.datasets.process import process_dataset, process_images
     from tacdex.datasets.schema import MANIFEST_FILE
-    from tacdex.perception.estimator import check_slip_network
+    from tacdex.perception.families import check_slip_network
 
     check_slip_network(args.estimator, args.slip_network, "--slip-network")
     family = EstimatorFamily(args.estimator, slip_network=args.slip_network)

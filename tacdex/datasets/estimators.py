@@ -125,7 +125,7 @@ class EstimatorFamily:
     def __init__(
         self, family: str = "opencv", use_markers: bool = False, slip_network: str | None = None
     ) -> None:
-        from tacdex.perception.estimator import check_slip_network
+        from tacdex.perception.families import check_slip_network
 
         if family not in ESTIMATOR_FAMILIES:
             raise ConfigError("estimator", family, f"one of {list(ESTIMATOR_FAMILIES)}")
@@ -137,7 +137,7 @@ class EstimatorFamily:
     def slip_network_used(self) -> str | None:
         """The OpenCV family's slip network as it runs (its default when none was given);
         None for the CNN family."""
-        from tacdex.perception.estimator import slip_network_used
+        from tacdex.perception.families import slip_network_used
 
         return slip_network_used(self.family, self.slip_network)
 

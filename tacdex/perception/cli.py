@@ -345,8 +345,8 @@ def cmd_calibrate_indentation(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     """Run ``tacdex eval``."""
-    from tacdex.perception.estimator import check_slip_network
     from tacdex.perception.evaluation import evaluate
+    from tacdex.perception.families import check_slip_network
 
     if args.n < 1:
         raise ConfigError("--n", args.n, "an integer >= 1")

@@ -22,6 +22,13 @@ import numpy as np
 
 from tacdex.errors import ConfigError, InputError
 from tacdex.perception.contact import ContactConfig, ContactDetector, ContactEstimate
+from tacdex.perception.families import (  # noqa: F401 - the names, re-exported
+    DEFAULT_SLIP_NETWORK,
+    ESTIMATOR_NAMES,
+    SLIP_NETWORKS,
+    check_slip_network,
+    slip_network_used,
+)
 from tacdex.perception.io import reference_key, validate_inputs
 from tacdex.perception.markers import (
     MarkerDetectorConfig,
@@ -30,17 +37,8 @@ from tacdex.perception.markers import (
     detect_markers_with_mask,
     splat_discs,
 )
-from tacdex.perception.slip import (
-    DEFAULT_SLIP_NETWORK,
-    SLIP_NETWORKS,
-    SlipConfig,
-    SlipDetector,
-    SlipEstimate,
-)
+from tacdex.perception.slip import SlipConfig, SlipDetector, SlipEstimate
 from tacdex.sim.frame import TactileFrame
-
-#: the estimator families behind ``--estimator``
-ESTIMATOR_NAMES: tuple[str, ...] = ("opencv", "cnn")
 
 
 @dataclass
@@ -219,26 +217,6 @@ def estimate_frame(
     :class:`OpenCVEstimator` over the frames of an episode for slip.
     """
     return OpenCVEstimator().estimate_images(rgb, rgb_ref, mm_per_px, markers_px).to_json()
-
-
-def check_slip_network(family: str, network: str | None, field: str = "slip_network") -> None:
-    """Raise :class:`ConfigError` (naming ``field``) unless ``network`` is None or a slip
-    network of the OpenCV path (:data:`~tacdex.perception.slip.SLIP_NETWORKS`) with
-    ``family`` ``opencv``. ``frame`` passes with ``cnn`` too, where it changes nothing, as
-    it did while it was the default."""
-    if network is None:
-        return
-    if network not in SLIP_NETWORKS:
-        raise ConfigError(field, network, f"one of {list(SLIP_NETWORKS)}")
-    if family != "opencv" and network != "frame":
-        raise ConfigError(field, network, "only with --estimator opencv")
-
-
-def slip_network_used(family: str, network: str | None) -> str | None:
-    """The slip network family ``family`` runs when asked for ``network``: the OpenCV
-    path's (``network``, or :data:`~tacdex.perception.slip.DEFAULT_SLIP_NETWORK` when
-    None); None for the CNN family, which has its own slip model."""
-    return (network or DEFAULT_SLIP_NETWORK) if family == "opencv" else None
 
 
 def load_estimator(name: str, slip_network: str | None = None) -> Estimator:

@@ -48,6 +48,7 @@ import numpy as np
 
 from tacdex.errors import ConfigError
 from tacdex.perception.contact import ContactEstimate
+from tacdex.perception.families import DEFAULT_SLIP_NETWORK, SLIP_NETWORKS
 from tacdex.perception.marker_growth import growth_fraction
 from tacdex.perception.markers import MarkerTrack, grid_pitch_px
 from tacdex.perception.order_stats import median
@@ -81,10 +82,6 @@ __all__ = [
 
 #: a fitted slip classifier: the recurrent one or the logistic one with its forward filter
 SlipClassifier = SlipGRU | SlipModel
-#: the shipped recurrent networks: over the frame features, and also over the markers
-SLIP_NETWORKS: tuple[str, ...] = ("frame", "markers")
-#: the network the estimators use unless told otherwise (see :class:`SlipConfig`)
-DEFAULT_SLIP_NETWORK = "markers"
 _MODELS: dict[str, SlipClassifier | None] = {}
 
 

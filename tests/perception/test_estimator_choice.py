@@ -86,6 +86,35 @@ def test_the_opencv_family_does_not_import_torch():
     assert run.stdout.strip() == "False"
 
 
+def test_choosing_a_family_loads_no_estimator():
+    """The process that hands an estimator choice on to ``dataset process`` workers checks
+    it without loading any estimator (OpenCV, numba's compiled loops, torch): importing
+    them there cost about 1.5 s of every call (twenty-first session)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import tacdex.datasets.process\n"
+        "from tacdex.datasets.estimators import EstimatorFamily\n"
+        "from tacdex.perception.families import check_slip_network\n"
+        "for family in ('opencv', 'cnn'):\n"
+        "    f = EstimatorFamily(family, slip_network='frame')\n"
+        "    f.slip_network_used\n"
+        "check_slip_network('opencv', 'markers', '--slip-network')\n"
+        "print(sorted(m for m in ('cv2', 'numba', 'torch', 'onnxruntime') if m in sys.modules))\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert run.stdout.strip() == "[]"
+    from tacdex.errors import ConfigError
+    from tacdex.perception.families import check_slip_network
+
+    with pytest.raises(ConfigError, match="only with --estimator opencv"):
+        check_slip_network("cnn", "markers", "--slip-network")
+    with pytest.raises(ConfigError, match="one of"):
+        check_slip_network("opencv", "gru", "--slip-network")
+
+
 def test_eval_runs_an_estimator_given_as_an_instance():
     """``evaluate(estimator=...)`` takes an estimator (other checkpoints, other settings) and
     scores it as the family of that name is scored."""
