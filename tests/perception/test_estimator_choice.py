@@ -66,12 +66,18 @@ def test_eval_hard_cnn_reports_the_same_fields(capsys):
     assert 0.0 <= out["slip_accuracy"] <= 1.0
 
 
-def test_the_opencv_family_does_not_import_torch():
-    """``tacdex estimate`` and every ``dataset process`` worker of the OpenCV family start
-    without torch (its import costs more than the OpenCV estimator's own start-up)."""
+def _in_fresh_interpreter(code: str) -> str:
+    """What ``code`` prints when run by a new Python process (stripped)."""
     import subprocess
     import sys
 
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return run.stdout.strip()
+
+
+def test_the_opencv_family_does_not_import_torch():
+    """``tacdex estimate`` and every ``dataset process`` worker of the OpenCV family start
+    without torch (its import costs more than the OpenCV estimator's own start-up)."""
     code = (
         "import contextlib, io, sys\n"
         "from tacdex.cli import main\n"
@@ -82,17 +88,13 @@ def test_the_opencv_family_does_not_import_torch():
         "    main(['estimate', '--help'])  # the CLI's parsers, every subcommand's\n"
         "print('torch' in sys.modules)\n"
     )
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert run.stdout.strip() == "False"
+    assert _in_fresh_interpreter(code) == "False"
 
 
 def test_choosing_a_family_loads_no_estimator():
     """The process that hands an estimator choice on to ``dataset process`` workers checks
     it without loading any estimator (OpenCV, numba's compiled loops, torch): importing
     them there cost about 1.5 s of every call (twenty-first session)."""
-    import subprocess
-    import sys
-
     code = (
         "import sys\n"
         "import tacdex.datasets.process\n"
@@ -104,8 +106,7 @@ def test_choosing_a_family_loads_no_estimator():
         "check_slip_network('opencv', 'markers', '--slip-network')\n"
         "print(sorted(m for m in ('cv2', 'numba', 'torch', 'onnxruntime') if m in sys.modules))\n"
     )
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert run.stdout.strip() == "[]"
+    assert _in_fresh_interpreter(code) == "[]"
     from tacdex.errors import ConfigError
     from tacdex.perception.families import check_slip_network
 

@@ -55,6 +55,16 @@ def _add_task_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--horizon", type=int, default=None, help="MPC horizon N (steps)")
 
 
+def _add_miqp_time_limit(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--miqp-time-limit",
+        type=float,
+        default=None,
+        metavar="S",
+        help="MIQP solver time limit per step (s; bnb default 0.02, scip 0.5)",
+    )
+
+
 def _task_params(args: argparse.Namespace):
     from tacdex.control.pusher_slider.params import MPCConfig, PusherParams, SliderParams
 
@@ -269,13 +279,7 @@ def register(sub) -> None:
         help="MIQP solver: bnb (default; branch and bound over OSQP relaxations, real "
         "time), scip (exact, slow) or gurobi (needs gurobipy)",
     )
-    t.add_argument(
-        "--miqp-time-limit",
-        type=float,
-        default=None,
-        metavar="S",
-        help="MIQP solver time limit per step (s; bnb default 0.02, scip 0.5)",
-    )
+    _add_miqp_time_limit(t)
     t.add_argument(
         "--lms-model",
         default=None,
@@ -318,13 +322,7 @@ def register(sub) -> None:
         metavar="S",
         help="run length of each case (default 6 s, quick 3 s)",
     )
-    s.add_argument(
-        "--miqp-time-limit",
-        type=float,
-        default=None,
-        metavar="S",
-        help="MIQP solver time limit per step (s; bnb default 0.02)",
-    )
+    _add_miqp_time_limit(s)
     s.add_argument("--json", action="store_true", help="print the table as one JSON object")
     s.set_defaults(func=cmd_study)
 
