@@ -93,8 +93,8 @@ def run_in_workers(
             yield future.result()
     except BrokenProcessPool as exc:
         raise WorkerError(
-            f"a worker process died before finishing its task ({exc}); if this is a script, "
-            f"{_GUARD}"
+            f"a worker process died before finishing its task ({exc}); its own error, if it "
+            f"raised one, is printed above; if this is a script, {_GUARD}"
         ) from None
     finally:
         pool.shutdown(wait=True, cancel_futures=True)

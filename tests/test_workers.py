@@ -54,6 +54,16 @@ def test_a_worker_that_dies_is_an_error() -> None:
         list(run_in_workers(_die, range(3), 2))
 
 
+def _refuse_to_start() -> None:
+    raise RuntimeError("this worker cannot start")
+
+
+def test_a_worker_whose_set_up_fails_is_an_error(capfd) -> None:
+    with pytest.raises(WorkerError, match="its own error"):
+        list(run_in_workers(_square, range(3), 2, initializer=_refuse_to_start))
+    assert "this worker cannot start" in capfd.readouterr().err  # the worker's own report
+
+
 def test_the_main_process_is_not_bootstrapping() -> None:
     check_not_bootstrapping("this test")  # no error outside a starting worker
 
