@@ -37,6 +37,11 @@ def build_parser() -> argparse.ArgumentParser:
         prog="tacdex",
         description="Tactile perception and control with simulated GelSlim sensors.",
     )
+    from tacdex import __version__
+
+    parser.add_argument(
+        "--version", action="version", version=f"tacdex {__version__}", help="print the version"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMAND_MODULES:

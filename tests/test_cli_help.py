@@ -49,3 +49,12 @@ def test_help_prints_and_exits_zero(path: tuple[str, ...], capsys) -> None:
     assert exc.value.code == 0
     out = capsys.readouterr().out
     assert out.startswith("usage: tacdex " + " ".join(path))
+
+
+def test_version(capsys) -> None:
+    from tacdex import __version__
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"tacdex {__version__}"
