@@ -58,3 +58,13 @@ def test_version(capsys) -> None:
         main(["--version"])
     assert exc.value.code == 0
     assert capsys.readouterr().out.strip() == f"tacdex {__version__}"
+
+
+def test_the_version_is_the_package_metadata_s() -> None:
+    import tomllib
+    from pathlib import Path
+
+    from tacdex import __version__
+
+    pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+    assert tomllib.loads(pyproject.read_text())["project"]["version"] == __version__
