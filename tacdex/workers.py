@@ -55,6 +55,7 @@ def single_threaded_children() -> Iterator[None]:
 def check_not_bootstrapping(what: str) -> None:
     """Raise :class:`WorkerError` when called while this process is a spawned worker
     still importing its parent's main module (``what`` names the call)."""
+    # the flag multiprocessing itself reads to refuse starting processes at that moment
     if getattr(multiprocessing.current_process(), "_inheriting", False):
         raise WorkerError(f"{what} was called while a worker process was starting: {_GUARD}")
 
