@@ -77,6 +77,7 @@ def run_in_workers(
     cancelled when the caller stops early. A worker ends at once when the pool is done
     with it (:func:`_exit_now`), as :class:`multiprocessing.pool.Pool` terminates its own.
     """
+    check_not_bootstrapping(f"a tacdex worker pool ({getattr(fn, '__qualname__', fn)})")
     tasks = list(tasks)
     if not tasks:
         return

@@ -68,6 +68,14 @@ def test_the_main_process_is_not_bootstrapping() -> None:
     check_not_bootstrapping("this test")  # no error outside a starting worker
 
 
+def test_a_pool_started_by_a_starting_worker_is_refused(monkeypatch) -> None:
+    import multiprocessing
+
+    monkeypatch.setattr(multiprocessing.current_process(), "_inheriting", True, raising=False)
+    with pytest.raises(WorkerError, match=r"_square.*while a worker process was starting"):
+        list(run_in_workers(_square, range(2), 2))
+
+
 def test_a_script_without_a_main_guard_gets_a_clear_error(tmp_path) -> None:
     script = tmp_path / "unguarded.py"
     script.write_text(

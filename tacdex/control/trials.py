@@ -186,9 +186,8 @@ def run_trials(
     if workers == 1:
         done: Iterator[ExecutionResult] = (_trial(config, i) for i in range(config.n))
     else:
-        from tacdex.workers import check_not_bootstrapping, run_in_workers
+        from tacdex.workers import run_in_workers
 
-        check_not_bootstrapping("tacdex.control.trials.run_trials")
         tasks = [(config, i) for i in range(config.n)]
         done = run_in_workers(_trial_task, tasks, workers, ordered=True)
     for i, r in enumerate(done):

@@ -33,7 +33,6 @@ from tacdex.datasets.schema import (
 from tacdex.datasets.shard import TMP_MARKER, ShardReader, ShardWriter, atomic_write_text
 from tacdex.errors import ConfigError, DatasetError
 from tacdex.workers import check_not_bootstrapping, run_in_workers
-from tacdex.workers import single_threaded_children as single_threaded_children  # re-export
 
 BACKENDS: tuple[str, ...] = ("local", "ray")
 LOCK_FILE = ".lock"
@@ -266,6 +265,7 @@ def generate_dataset(
     Returns:
         The manifest.
     """
+    # here, not only in the pool: the folder lock below would fail first, misleadingly
     check_not_bootstrapping("tacdex.datasets.generate_dataset")
     if not (isinstance(workers, int) and 1 <= workers <= 1024):
         raise ConfigError("workers", workers, "an integer in [1, 1024]")

@@ -163,6 +163,7 @@ def process_dataset(
         after the first result, i.e. without the worker start-up), the output paths and,
         with ``report``, the report's metrics.
     """
+    # here, not only in the pool: with one worker there is none, and the run would go on
     check_not_bootstrapping("tacdex.datasets.process_dataset")
     if not (isinstance(workers, int) and 1 <= workers <= 256):
         raise ConfigError("workers", workers, "an integer in [1, 256]")

@@ -180,7 +180,8 @@ def _indentation_json(
 
 def cmd_estimate(args: argparse.Namespace) -> int:
     """Run ``tacdex estimate``."""
-    from tacdex.perception.estimator import check_slip_network, load_estimator
+    from tacdex.perception.estimator import load_estimator
+    from tacdex.perception.families import check_slip_network
     from tacdex.perception.io import read_image
 
     sources = [args.image is not None, args.sequence is not None, args.camera is not None]

@@ -22,13 +22,7 @@ import numpy as np
 
 from tacdex.errors import ConfigError, InputError
 from tacdex.perception.contact import ContactConfig, ContactDetector, ContactEstimate
-from tacdex.perception.families import (  # noqa: F401 - the names, re-exported
-    DEFAULT_SLIP_NETWORK,
-    ESTIMATOR_NAMES,
-    SLIP_NETWORKS,
-    check_slip_network,
-    slip_network_used,
-)
+from tacdex.perception.families import ESTIMATOR_NAMES, check_slip_network, slip_network_used
 from tacdex.perception.io import reference_key, validate_inputs
 from tacdex.perception.markers import (
     MarkerDetectorConfig,

@@ -210,7 +210,6 @@ class CNNEstimator(Estimator):
         self._slip: LoadedModel = load_model(slip_path or SHIPPED["slip"], "slip", backend)
         self.contact_meta = self._contact.info.meta
         self.slip_meta = self._slip.info.meta
-        self._contact_fast, self._slip_fast = self._contact.run, self._slip.run
         # ``auto`` falls back per model; name both when they ended up on different runtimes
         contact_rt, slip_rt = self._contact.backend, self._slip.backend
         self.backend = contact_rt if contact_rt == slip_rt else f"{contact_rt}+{slip_rt}"
@@ -305,14 +304,14 @@ class CNNEstimator(Estimator):
         x = np.ascontiguousarray(inputs, np.float32)
         info = self._contact.info
         check_input_shape(x.shape, info.channels, info.size, "ContactCNN")
-        return self._contact_fast(x)
+        return self._contact.run(x)
 
     def slip_probabilities(self, inputs: np.ndarray) -> np.ndarray:
         """Slip-state probabilities (B, 4) for a (B, C, S, S) batch of slip inputs.
 
         The model's softmax reweighted by ``slip_class_weights`` and renormalised.
         """
-        logits = self._slip_fast(np.ascontiguousarray(inputs, np.float32)).astype(np.float64)
+        logits = self._slip.run(np.ascontiguousarray(inputs, np.float32)).astype(np.float64)
         e = np.exp(logits - logits.max(axis=1, keepdims=True))  # softmax
         p = e * self._class_weights
         return p / np.maximum(p.sum(axis=1, keepdims=True), 1e-12)

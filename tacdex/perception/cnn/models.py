@@ -7,9 +7,9 @@ Both take the tensors of :mod:`tacdex.perception.cnn.preprocess` and check them
 ContactCNN output (B, ``CONTACT_OUTPUTS``), see :data:`CONTACT_FIELDS`: presence logit,
 four contact-type logits (none, point, line, patch), the line (sin 2a, cos 2a, p0x, p0y,
 length: canvas units, see ``preprocess.line_labels``), centroid (x, y) and log area
-(canvas units), then one log-variance per regressed value (the layout:
-:mod:`~tacdex.perception.cnn.layout`) (a Gaussian likelihood head:
-``exp(logvar / 2)`` is the predicted 1-sigma uncertainty).
+(canvas units), then one log-variance per regressed value (a Gaussian likelihood head:
+``exp(logvar / 2)`` is the predicted 1-sigma uncertainty); the layout lives in
+:mod:`~tacdex.perception.cnn.layout`.
 
 SlipCNN output (B, 4): logits of none / stick / partial / gross. Its input is the clip's image
 channels, and the tracked markers' flow channels too for ``SlipCNN(flow=1)``.
