@@ -47,15 +47,40 @@ def test_refiner_does_not_confirm_a_line_the_image_does_not_show(box_edge_slide)
     guess = LineEstimate(0.3, 1e-3, 0.02, 0.01, 1e-4)
     # no contact at all: nothing in the band
     assert LineRefiner().refine(f.rgb_ref, f.rgb_ref, f.mm_per_px, guess, 1e-3) is None
-    # a real edge, but the guess crosses it at 30 deg: the refit would turn past 8 deg
+    # a real edge, but the guess crosses it at 60 deg: the refit would turn past the
+    # second chance's 30 deg, however unsure the guess
     f = frames[-1]
     t = f.contact_line
-    crossing = LineEstimate(t[0] + math.radians(30.0), t[1], t[2], math.radians(1.0), 0.2e-3)
+    crossing = LineEstimate(t[0] + math.radians(60.0), t[1], t[2], math.radians(30.0), 0.2e-3)
     assert LineRefiner().refine(f.rgb, f.rgb_ref, f.mm_per_px, crossing, 1.5e-3) is None
     with pytest.raises(ConfigError, match="iterations"):
         RefineConfig(iterations=0)
     with pytest.raises(ConfigError, match="along_pool"):
         RefineConfig(along_pool=0)
+
+
+@pytest.mark.parametrize("turn_deg", [-15.0, 12.0, 20.0])
+def test_a_guess_off_by_more_than_the_turn_limit_gets_a_second_chance(box_edge_slide, turn_deg):
+    # the refit turns past max_turn_deg (8) from the guess: without the second chance the
+    # line is withheld; with it, the strip around the refit confirms the simulator's line,
+    # for a guess that is unsure of its angle (10 deg, 1 sigma), not for a confident one
+    _, frames = box_edge_slide
+    f = frames[-1]
+    t = f.contact_line
+
+    def guess(std_deg: float) -> LineEstimate:
+        return LineEstimate(t[0] + math.radians(turn_deg), t[1], t[2], math.radians(std_deg), 4e-4)
+
+    once = LineRefiner(RefineConfig(rescue_turn_deg=8.0))
+    assert once.refine(f.rgb, f.rgb_ref, f.mm_per_px, guess(10.0), 1.5e-3) is None
+    got = LineRefiner().refine(f.rgb, f.rgb_ref, f.mm_per_px, guess(10.0), 1.5e-3)
+    da, do = line_errors(got.angle_rad, got.offset_m, t[0], t[1])
+    assert math.degrees(da) < 0.5 and do < 0.1e-3
+    # a turn of more than 3 sigmas from a confident guess, or a guess without uncertainty
+    for confident in (guess(abs(turn_deg) / 4), guess(math.nan)):
+        assert LineRefiner().refine(f.rgb, f.rgb_ref, f.mm_per_px, confident, 1.5e-3) is None
+    with pytest.raises(ConfigError, match="rescue_agree_deg"):
+        RefineConfig(rescue_agree_deg=10.0)
 
 
 def test_refiner_confirms_no_line_in_the_noise_of_dark_borders():

@@ -145,7 +145,9 @@ class CNNEstimator(Estimator):
             False gives the network's own line.
         verify_lines: with ``refine``, report a line only when the image confirms it
             (the refinement finds the line's signal in its band and refits it within
-            ``max_turn_deg``); otherwise the contact stays a ``"line"`` contact with
+            ``max_turn_deg``, or, for a line the network is unsure of, a second refit on a
+            strip of its own agrees with the first: :class:`~tacdex.perception.cnn.refine
+            .RefineConfig`); otherwise the contact stays a ``"line"`` contact with
             ``line`` None. The unconfirmed lines are the network's guesses on faint or
             corrupted contacts (median angle errors of 3.5-11.4 deg on development seeds
             2000-2003 of the eval scenarios, against 0.06-0.48 deg for the confirmed ones:

@@ -16,6 +16,15 @@ edge's two flanks (:func:`tacdex.perception.line_fit.ridge_offset`) gives the of
 Noise, light changes or marker residue outside the band cannot pull the fit. When the band
 holds too little signal, or the refit turns further than ``max_turn_deg`` from the CNN
 line, the image does not confirm the line and :meth:`LineRefiner.refine` says so (None).
+
+A CNN line that is off by more than ``max_turn_deg`` (on faint or hard images the
+network's angle can be a dozen degrees out while the image holds the edge plainly) gets a
+second chance when the network itself is unsure of it: a refit that turns no further than
+``rescue_sigmas`` of the CNN's own angle uncertainty (and ``rescue_turn_deg``) gets a fresh
+strip cut around it and is fitted again there; the line is confirmed only if this second
+fit turns less than ``rescue_agree_deg`` from the first. (A refit that turns many sigmas
+from a confident network is pulled by something else in the band, such as the shading of
+a contact that is not a plain edge, and stays withheld.)
 """
 
 from __future__ import annotations
@@ -56,6 +65,12 @@ class RefineConfig:
             brightness normalisation amplifies the camera's noise where the gel is dark;
             as :attr:`tacdex.perception.contact.ContactConfig.adaptive_floor`); False: one
             floor for the whole strip.
+        rescue_turn_deg: largest turn from the CNN line of a refit that gets the second
+            chance (deg; at most ``max_turn_deg``: no second chance).
+        rescue_sigmas: ... and largest turn in units of the CNN line's angle uncertainty
+            (``LineEstimate.angle_std_rad``; none given: no second chance).
+        rescue_agree_deg: largest angle between the first refit and the second one, on
+            the strip around the first, for the line to count as confirmed (deg).
     """
 
     min_band_mm: float = 1.0
@@ -69,6 +84,9 @@ class RefineConfig:
     along_sigma_px: float = 4.0
     along_pool: int = 2
     adaptive_floor: bool = True
+    rescue_turn_deg: float = 30.0
+    rescue_sigmas: float = 3.0
+    rescue_agree_deg: float = 2.0
 
     def __post_init__(self) -> None:
         if not (0 < self.min_band_mm <= self.max_band_mm):
@@ -83,6 +101,16 @@ class RefineConfig:
             raise ConfigError("iterations", self.iterations, "an integer in [1, 10]")
         if not (0 < self.max_turn_deg <= 90):
             raise ConfigError("max_turn_deg", self.max_turn_deg, "in (0, 90] deg")
+        if not (0 < self.rescue_turn_deg <= 90):
+            raise ConfigError("rescue_turn_deg", self.rescue_turn_deg, "in (0, 90] deg")
+        if not (math.isfinite(self.rescue_sigmas) and self.rescue_sigmas >= 0):
+            raise ConfigError("rescue_sigmas", self.rescue_sigmas, "a finite number >= 0")
+        if not (0 < self.rescue_agree_deg <= self.max_turn_deg):
+            raise ConfigError(
+                "rescue_agree_deg",
+                self.rescue_agree_deg,
+                f"in (0, max_turn_deg={self.max_turn_deg}] deg",
+            )
         if not (isinstance(self.min_pixels, int) and self.min_pixels >= 3):
             raise ConfigError("min_pixels", self.min_pixels, "an integer >= 3")
         if not (isinstance(self.along_pool, int) and 1 <= self.along_pool <= 4):
@@ -156,10 +184,27 @@ class LineRefiner:
             centre_px: the contact centroid (u, v px), centring the strip along the line
                 (default: the foot of the perpendicular from the image centre).
         """
+        cfg = self.config
         self._reference(rgb_ref, ref_half)
         img = half if half is not None else _halve(rgb)
         strip = self._strip(img, rgb.shape[:2], mm_per_px, line, width_m, centre_px)
-        return self._fit(strip, line, mm_per_px)
+        refined = self._fit(strip, line, mm_per_px, cfg.max_turn_deg)
+        sigma_deg = math.degrees(line.angle_std_rad)
+        if math.isnan(sigma_deg):
+            return refined
+        rescue_deg = min(cfg.rescue_turn_deg, cfg.rescue_sigmas * sigma_deg)
+        if refined is not None or rescue_deg <= cfg.max_turn_deg:
+            return refined
+        # the second chance: a refit further out, checked on a strip of its own
+        first = self._fit(strip, line, mm_per_px, rescue_deg)
+        if first is None:
+            return None
+        # around the refit line, with the CNN's own uncertainties (they set the band)
+        guess = LineEstimate(
+            first.angle_rad, first.offset_m, line.length_m, line.angle_std_rad, line.offset_std_m
+        )
+        strip = self._strip(img, rgb.shape[:2], mm_per_px, guess, width_m, centre_px)
+        return self._fit(strip, guess, mm_per_px, cfg.rescue_agree_deg)
 
     def _strip(
         self,
@@ -258,8 +303,11 @@ class LineRefiner:
         y -= cy0
         return _Strip(signed, diff, live, x, y, band_px)
 
-    def _fit(self, strip: _Strip, line: LineEstimate, mm_per_px: float) -> LineEstimate | None:
-        """Refit ``line`` to the strip's signal in a band around it (None: not confirmed)."""
+    def _fit(
+        self, strip: _Strip, line: LineEstimate, mm_per_px: float, max_turn_deg: float
+    ) -> LineEstimate | None:
+        """Refit ``line`` to the strip's signal in a band around it (None: not confirmed,
+        including a refit that turns further than ``max_turn_deg`` from ``line``)."""
         cfg = self.config
         signed, diff, live, x, y, band_px = strip
         m_px = mm_per_px * 1e-3
@@ -289,7 +337,7 @@ class LineRefiner:
             )
             a_new = wrap_line_angle(0.5 * math.atan2(2 * cxy, cxx - cyy))
             turn = (a_new - line.angle_rad + math.pi / 2) % math.pi - math.pi / 2
-            if abs(math.degrees(turn)) > cfg.max_turn_deg:
+            if abs(math.degrees(turn)) > max_turn_deg:
                 return None
             a = a_new
             ca, sa = math.cos(a), math.sin(a)
