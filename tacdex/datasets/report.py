@@ -138,6 +138,8 @@ def write_report(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from tacdex.viz.confusion import draw_confusion
+
     out = Path(out)
     json_path = out.with_name(out.stem + ".report.json")
     png_path = out.with_name(out.stem + ".report.png")
@@ -154,14 +156,7 @@ def write_report(
     axes[0, 1].set(title="line offset error", xlabel="mm", ylabel="frames")
     counts = np.asarray(metrics["slip_confusion"]["counts"], dtype=float)
     labels = metrics["slip_confusion"]["labels"]
-    ax = axes[1, 0]
-    ax.imshow(counts, cmap="Blues")
-    ax.set(title="slip state confusion", xlabel="estimated", ylabel="true")
-    ax.set_xticks(range(len(labels)), labels)
-    ax.set_yticks(range(len(labels)), labels)
-    for i in range(counts.shape[0]):
-        for j in range(counts.shape[1]):
-            ax.text(j, i, f"{int(counts[i, j])}", ha="center", va="center", fontsize=8)
+    draw_confusion(axes[1, 0], counts, labels)
     kinds = metrics["per_condition"]["object_kind"]
     names = list(kinds)
     medians = [kinds[k]["line_angle_err_deg"]["median"] for k in names]

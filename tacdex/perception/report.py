@@ -27,6 +27,7 @@ def write_report(
     import matplotlib.pyplot as plt
 
     from tacdex.perception.estimator import OpenCVEstimator
+    from tacdex.viz.confusion import draw_confusion
 
     fig, axes = plt.subplots(2, 3, figsize=(15, 9))
     ax = axes[0, 0]
@@ -35,17 +36,16 @@ def write_report(
     ax = axes[0, 1]
     ax.hist(offset_err_mm or [0.0], bins=40, color="tab:orange")
     ax.set_title("line offset error (mm)")
-    ax = axes[0, 2]
-    labels = [s.name.lower() for s in SlipState]
-    ax.imshow(confusion, cmap="Blues")
-    for i in range(4):
-        for j in range(4):
-            ax.text(j, i, str(int(confusion[i, j])), ha="center", va="center")
-    ax.set_xticks(range(4), labels)
-    ax.set_yticks(range(4), labels)
-    ax.set_xlabel("estimate")
-    ax.set_ylabel("truth")
-    ax.set_title(f"slip accuracy {metrics.get('slip_accuracy')}")
+    accuracy = metrics.get("slip_accuracy")
+    draw_confusion(
+        axes[0, 2],
+        confusion,
+        [s.name.lower() for s in SlipState],
+        title="slip accuracy "
+        + (f"{accuracy:.3f}" if isinstance(accuracy, int | float) else str(accuracy)),
+        xlabel="estimate",
+        ylabel="truth",
+    )
     for ax, (err, ci, k) in zip(axes[1], sorted(worst, reverse=True)[:3], strict=False):
         f = episodes[ci][k]
         est = OpenCVEstimator()
