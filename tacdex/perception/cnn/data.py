@@ -113,7 +113,7 @@ class DatasetEpisodes(ListEpisodes):
         root: dataset folder.
         indices: episode numbers to load (default all).
         reduce: image reduction factor.
-        progress: show a tqdm progress bar.
+        progress: show a tqdm progress bar (on a terminal only).
     """
 
     def __init__(
@@ -143,7 +143,12 @@ class DatasetEpisodes(ListEpisodes):
         self._episodes: list[dict[str, Any]] = [{} for _ in range(len(index))]
         readers: dict[Path, ShardReader] = {}
         try:
-            for i in tqdm(list(wanted), desc="loading episodes", disable=not progress, leave=False):
+            for i in tqdm(
+                list(wanted),
+                desc="loading episodes",
+                disable=None if progress else True,
+                leave=False,
+            ):
                 path, e = index[i]
                 reader = readers.setdefault(path, ShardReader(path))
                 eps = reader.file["episodes"]

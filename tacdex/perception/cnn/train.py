@@ -208,6 +208,9 @@ def train_model(
 ) -> dict[str, Any]:
     """Train one model on a dataset folder (or in-memory episodes) and save it to ``out``.
 
+    ``progress``: progress bars (on a terminal only, as ``tacdex dataset generate``'s) and a
+    line per epoch.
+
     Returns the training report (also written to ``<out>.report.json``).
     """
     from tqdm import tqdm
@@ -265,7 +268,7 @@ def train_model(
         bar = tqdm(
             range(steps_per_epoch),
             desc=f"{config.kind} epoch {epoch + 1}/{config.epochs}",
-            disable=not (progress and rank == 0),
+            disable=None if progress and rank == 0 else True,  # None: on a terminal only
             leave=False,
         )
         for step in bar:
