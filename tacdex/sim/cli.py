@@ -89,7 +89,28 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--out", required=True, type=Path, metavar="FILE.npz", help="frames file to write"
     )
     r.add_argument("--rrd", type=Path, metavar="FILE.rrd", help="also log the sequence to rerun")
+    r.add_argument(
+        "--png-dir",
+        type=Path,
+        metavar="DIR",
+        help="also write the images as a real sensor's would be: DIR/reference.png (the "
+        "no-contact frame) and DIR/frames/000000.png, ... (a new or empty folder), ready for "
+        "tacdex estimate IMAGE / --sequence DIR/frames --reference DIR/reference.png",
+    )
     r.set_defaults(func=_render)
+
+
+def _write_pngs(folder: Path, frames: list) -> dict[str, str]:
+    """The reference and every frame's RGB image as PNG files under ``folder`` (checked to
+    be new or empty before the rendering)."""
+    from tacdex.perception.io import write_image
+
+    images = folder / "frames"
+    images.mkdir(parents=True, exist_ok=True)
+    write_image(folder / "reference.png", frames[0].rgb_ref)
+    for i, f in enumerate(frames):
+        write_image(images / f"{i:06d}.png", f.rgb)
+    return {"reference_png": str(folder / "reference.png"), "frames_png": str(images)}
 
 
 def _render(args: argparse.Namespace) -> int:
@@ -100,6 +121,9 @@ def _render(args: argparse.Namespace) -> int:
 
     if args.out.suffix != ".npz":
         raise ConfigError("--out", str(args.out), "a path ending in .npz")
+    png = args.png_dir
+    if png is not None and png.exists() and (not png.is_dir() or any(png.iterdir())):
+        raise ConfigError("--png-dir", str(png), "a new or empty folder")  # before rendering
     scenario = ScriptedPress(
         object=args.object,
         size_mm=tuple(args.size_mm),
@@ -118,7 +142,9 @@ def _render(args: argparse.Namespace) -> int:
     tmp = args.out.with_name(f".{args.out.stem}.tmp-{os.getpid()}.npz")
     np.savez_compressed(tmp, **data)
     os.replace(tmp, args.out)
-    out = {"npz": str(args.out), "frames": len(frames)}
+    out = {"npz": str(args.out), "frames": len(frames), "mm_per_px": float(frames[0].mm_per_px)}
+    if png is not None:
+        out.update(_write_pngs(png, frames))
     if args.rrd is not None:
         from tacdex.viz.rerun_log import write_recording
 

@@ -145,3 +145,39 @@ def test_demo_writes_recording_and_sheet(tmp_path, capsys):
     # The estimators saw only images, yet the edge they found is the true one.
     assert summary["estimates"]["line_angle_err_deg_median"] < 0.5
     assert summary["estimates"]["line_offset_err_mm_median"] < 0.15
+
+
+def test_sim_render_png_dir_feeds_tacdex_estimate(tmp_path, capsys):
+    out, png = tmp_path / "edge.npz", tmp_path / "edge_png"
+    args = ["sim", "render", "--object", "box", "--size-mm", "30,20,20", "--press-mm", "0.5"]
+    args += ["--slide-mm", "2,0", "--frames", "6", "--out", str(out), "--png-dir", str(png)]
+    assert main(args) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["reference_png"] == str(png / "reference.png")
+    assert printed["mm_per_px"] == pytest.approx(0.106)
+    from tacdex.perception.io import read_image
+
+    with np.load(out, allow_pickle=False) as d:
+        names = sorted(p.name for p in (png / "frames").iterdir())
+        assert names == [f"{i:06d}.png" for i in range(6)]
+        # PNG is lossless: the files hold the simulator's images exactly
+        np.testing.assert_array_equal(read_image(png / "reference.png"), d["rgb_ref"])
+        for i, name in enumerate(names):
+            np.testing.assert_array_equal(read_image(png / "frames" / name), d["rgb"][i])
+    # ... and tacdex estimate reads them as a real sensor's: one JSON line per frame
+    ref = str(png / "reference.png")
+    assert main(["estimate", "--sequence", str(png / "frames"), "--reference", ref, "--json"]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert [x["frame"] for x in lines] == list(range(6))
+    with np.load(out, allow_pickle=False) as d:
+        edge = np.all(np.isfinite(d["contact_line"]), axis=1)  # the box edge is pressed in
+    assert edge[-1] and lines[-1]["contact"] and lines[-1]["type"] == "line"
+    # a folder that already holds files is refused before anything is rendered
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "keep.txt").write_text("mine")
+    args[-1] = str(tmp_path / "busy")
+    args[args.index("--out") + 1] = str(tmp_path / "other.npz")
+    assert main(args) != 0
+    assert "--png-dir" in capsys.readouterr().err
+    assert not (tmp_path / "other.npz").exists()
+    assert (tmp_path / "busy" / "keep.txt").read_text() == "mine"
