@@ -207,6 +207,38 @@ def test_type_bias_shifts_the_contact_type_decision(box_edge_slide):
         CNNEstimator(type_bias=(0.0, 1.0))
     with pytest.raises(ConfigError, match="type_bias"):
         CNNEstimator(type_bias=(0.0, 0.0, math.nan, 0.0))
+    with pytest.raises(ConfigError, match="type_bias"):
+        CNNEstimator(type_bias=((0.0,) * 4, (0.0,) * 4, (0.0,) * 4))
+
+
+def test_the_type_bias_follows_the_image_noise(cnn, box_edge_slide):
+    from tacdex.perception.cnn.estimator import (
+        CONTACT_TYPE_BIAS,
+        CONTACT_TYPE_BIAS_NOISY,
+        PRESENCE_NOISE,
+    )
+    from tacdex.perception.cnn.models import CONTACT_OUTPUTS
+
+    n0, n1 = PRESENCE_NOISE
+    np.testing.assert_array_equal(cnn.type_bias(0.0), CONTACT_TYPE_BIAS)
+    np.testing.assert_array_equal(cnn.type_bias(1.0), CONTACT_TYPE_BIAS_NOISY)
+    mid = 0.5 * (np.array(CONTACT_TYPE_BIAS) + np.array(CONTACT_TYPE_BIAS_NOISY))
+    np.testing.assert_allclose(cnn.type_bias(0.5 * (n0 + n1)), mid)
+    # an output row whose line logit trails its patch logit by 0.5 more than the clean
+    # bias makes up: a patch on a clean image, a line on a noisy one (where the noisy
+    # bias, raised by 1, covers it)
+    _, frames = box_edge_slide
+    f = frames[7]
+    est = CNNEstimator(type_bias=(CONTACT_TYPE_BIAS, (0.0, 0.0, CONTACT_TYPE_BIAS[2] + 1, 0.0)))
+    row = np.zeros(CONTACT_OUTPUTS, np.float32)
+    row[0] = 5.0  # present at every noise level
+    row[1 + 3] = CONTACT_TYPE_BIAS[2] + 0.5  # patch logit; the line logit stays 0
+    assert est.decode_contact(row, f.shape, f.mm_per_px, noise=0.0).type == "patch"
+    assert est.decode_contact(row, f.shape, f.mm_per_px, noise=1.0).type == "line"
+    # one bias for every noise level, as four numbers
+    flat = CNNEstimator(type_bias=CONTACT_TYPE_BIAS)
+    np.testing.assert_array_equal(flat.type_bias(1.0), CONTACT_TYPE_BIAS)
+    assert flat.decode_contact(row, f.shape, f.mm_per_px, noise=1.0).type == "patch"
 
 
 def test_the_presence_threshold_follows_the_image_noise(cnn, box_edge_slide):

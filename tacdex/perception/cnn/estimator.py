@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -96,6 +97,16 @@ SLIP_CLASS_WEIGHTS = (1.0, 1.0, 2.0, 0.5)
 #: the best contact-type accuracy over both: under ``--hard`` 0.786 -> 0.827 (line contacts
 #: called patches, 12 % -> 1 %), as rendered 0.841 -> 0.839
 CONTACT_TYPE_BIAS = (0.0, 0.0, 1.0, 0.0)
+#: the same on noisy images (at and beyond the second of :data:`PRESENCE_NOISE`, linear
+#: from :data:`CONTACT_TYPE_BIAS` at the first): +1.25 on line. Under ``--hard`` the
+#: model's line logit falls behind its patch logit on blurred, noisy edges (29 of 900
+#: line frames called patches on development seeds 2003-2005, all within 0.5 of the
+#: line), while true faces and spheres called patches sit lower (99th percentile -0.52).
+#: Chosen on seeds 2000-2005 (12 episodes each, under ``--hard``; the clean images keep
+#: +1) from {1, 1.1, 1.2, 1.25, 1.3, 1.4, 1.5, 1.75, 2, 2.5} by the contact-type accuracy,
+#: flat at 0.780-0.781 over 1.2-1.5 (0.773 at 1): line frames typed line 0.947 -> 0.961,
+#: faces and spheres typed line 0.034 -> 0.038
+CONTACT_TYPE_BIAS_NOISY = (0.0, 0.0, 1.25, 0.0)
 #: the contact model's presence logit above which a frame shows contact, at the image
 #: noise levels :data:`PRESENCE_NOISE` (linear between them, held beyond): on clean
 #: images a faint first touch is more likely than a phantom, on noisy ones the reverse.
@@ -159,8 +170,10 @@ class CNNEstimator(Estimator):
             leaves the per-frame outputs as they are (the default).
         slip_class_weights: weights of the slip model's class probabilities (none,
             stick, partial, gross), see :data:`SLIP_CLASS_WEIGHTS`.
-        type_bias: offsets of the contact-type logits (none, point, line, patch), see
-            :data:`CONTACT_TYPE_BIAS`.
+        type_bias: offsets of the contact-type logits (none, point, line, patch): four
+            numbers for every noise level, or a pair of four (clean, noisy) at the two
+            :data:`PRESENCE_NOISE` levels (linear between them, held beyond), see
+            :data:`CONTACT_TYPE_BIAS` and :data:`CONTACT_TYPE_BIAS_NOISY`.
         presence_logits: the contact model's presence logits above which a frame shows
             contact on clean and on noisy images, see :data:`PRESENCE_LOGITS` (equal
             values: one threshold at every noise level).
@@ -185,14 +198,22 @@ class CNNEstimator(Estimator):
         verify_lines: bool = True,
         slip_switch: float = SLIP_SWITCH,
         slip_class_weights: tuple[float, float, float, float] = SLIP_CLASS_WEIGHTS,
-        type_bias: tuple[float, float, float, float] = CONTACT_TYPE_BIAS,
+        type_bias: Sequence[float] | Sequence[Sequence[float]] = (
+            CONTACT_TYPE_BIAS,
+            CONTACT_TYPE_BIAS_NOISY,
+        ),
         presence_logits: tuple[float, float] = PRESENCE_LOGITS,
         temporal: bool | str | Path = True,
         backend: str = "auto",
     ) -> None:
         b = np.asarray(type_bias, np.float64)
-        if b.shape != (len(CONTACT_TYPES),) or not np.all(np.isfinite(b)):
-            raise ConfigError("type_bias", type_bias, f"{len(CONTACT_TYPES)} finite numbers")
+        nt = len(CONTACT_TYPES)
+        if b.shape == (nt,):
+            b = np.stack([b, b])
+        if b.shape != (2, nt) or not np.all(np.isfinite(b)):
+            raise ConfigError(
+                "type_bias", type_bias, f"{nt} finite numbers, or a pair of {nt} (clean, noisy)"
+            )
         self._type_bias = b
         t = np.asarray(presence_logits, np.float64)
         if t.shape != (2,) or not np.all(np.isfinite(t)):
@@ -318,6 +339,12 @@ class CNNEstimator(Estimator):
         p = e * self._class_weights
         return p / np.maximum(p.sum(axis=1, keepdims=True), 1e-12)
 
+    def type_bias(self, noise: float) -> np.ndarray:
+        """The offsets of the contact-type logits (none, point, line, patch) for a frame of
+        this noise level (see ``type_bias`` of the constructor)."""
+        w = float(np.interp(noise, PRESENCE_NOISE, (0.0, 1.0)))
+        return (1.0 - w) * self._type_bias[0] + w * self._type_bias[1]
+
     def presence_threshold(self, noise: float) -> float:
         """The presence logit above which a frame of this noise level
         (:meth:`~tacdex.perception.cnn.preprocess.Preprocessor.noise`) shows contact."""
@@ -334,7 +361,7 @@ class CNNEstimator(Estimator):
         H, W = shape
         k = float(px_to_canvas(1.0, shape, CONTACT_SIZE))  # canvas units per px
         present = float(pres) > self.presence_threshold(noise)
-        order = np.argsort(-(typ + self._type_bias))
+        order = np.argsort(-(typ + self.type_bias(noise)))
         ctype = CONTACT_TYPES[int(order[0])]
         if present and ctype == "none":
             ctype = CONTACT_TYPES[int(order[1])]
