@@ -14,6 +14,10 @@ and batched throughput on one thread: contact only (``estimate_contacts``) and c
 slip (``estimate_sequence``, the ``dataset process`` path); ratios are CNN / OpenCV.
 ``model_ms_batch1`` times each model alone at batch 1 under each inference runtime
 (:mod:`tacdex.perception.cnn.runtime`).
+``contact_type_confusion_rows_truth`` counts the frames by true contact type (rows: none,
+point, line, patch; a line where the simulator gives a contact line, else point for a sphere
+and patch for a box face) and estimated type (columns, the same order), and
+``contact_type_accuracy`` is the share of the frames in contact typed right.
 ``line_frames_found_by_both`` compares the angle errors on the frames where both families
 found a line (the overall medians charge a family for the harder frames only it finds).
 ``no_contact`` gives each family's false-contact rate on frames of the same sensors with
@@ -39,20 +43,36 @@ import torch
 
 from tacdex.perception.cnn.augment import harden_episode
 from tacdex.perception.cnn.estimator import CNNEstimator
+from tacdex.perception.contact import CONTACT_TYPES
 from tacdex.perception.estimator import load_estimator
 from tacdex.perception.evaluation import CLEAR_FRAMES, false_contacts, line_errors, slip_event
 from tacdex.perception.scenarios import render_case, render_clear, sample_cases
 from tacdex.sim.frame import TactileFrame
 
 
-def run(estimator, episodes: list[list[TactileFrame]]) -> tuple[dict[str, object], np.ndarray]:
-    """Accuracy figures of one estimator over rendered episodes, and its angle error (deg)
-    per frame with a true line (NaN where it found none)."""
+def true_type(f: TactileFrame, tip: bool) -> int:
+    """The frame's true contact type, an index into ``CONTACT_TYPES``: none without
+    contact, line where the simulator gives a contact line, else point for a curved tip
+    (``tip``: a sphere) and patch for a face."""
+    if f.contact_mask is None or not f.contact_mask.any():
+        return CONTACT_TYPES.index("none")
+    if np.all(np.isfinite(f.contact_line)):
+        return CONTACT_TYPES.index("line")
+    return CONTACT_TYPES.index("point" if tip else "patch")
+
+
+def run(
+    estimator, episodes: list[list[TactileFrame]], tips: list[bool]
+) -> tuple[dict[str, object], np.ndarray]:
+    """Accuracy figures of one estimator over rendered episodes (``tips``: which episodes
+    press a curved tip, a sphere), and its angle error (deg) per frame with a true line (NaN
+    where it found none)."""
     ang, off, lat, cpu, stages = [], [], [], [], {}
     per_frame = []  # angle error (deg) per frame with a true line, NaN where none was found
     conf = np.zeros((4, 4), np.int64)
+    types = np.zeros((len(CONTACT_TYPES),) * 2, np.int64)
     events = early = phase_events = phase_early = missed = line_frames = 0
-    for frames in episodes:
+    for frames, tip in zip(episodes, tips, strict=True):
         estimator.reset()
         pred = []
         for f in frames:
@@ -77,6 +97,7 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> tuple[dict[str, object
                     per_frame.append(math.degrees(da))
             pred.append(int(e.slip.state))
             conf[int(f.slip_state), int(e.slip.state)] += 1
+            types[true_type(f, tip), CONTACT_TYPES.index(e.contact.type)] += 1
         event = slip_event([int(f.slip_state) for f in frames], pred)
         if event is not None:
             events += 1
@@ -103,6 +124,9 @@ def run(estimator, episodes: list[list[TactileFrame]]) -> tuple[dict[str, object
         else phase_early / phase_events,
         "gross_events_with_partial_phase": phase_events,
         "slip_confusion_rows_truth": conf.tolist(),
+        # over the frames in contact (rows 1-3): the estimated type is the true one
+        "contact_type_accuracy": float(np.trace(types[1:, 1:]) / max(types[1:].sum(), 1)),
+        "contact_type_confusion_rows_truth": types.tolist(),
         "latency_ms_median": float(np.median(lat)),
         "latency_cpu_ms_median": float(np.median(cpu)),
         "latency_ms_median_by_stage": {k: float(np.median(v)) for k, v in stages.items()},
@@ -191,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     cases = sample_cases(args.seed, args.n)
+    tips = [c.scenario.object == "sphere" for c in cases]
     normal = [render_case(c) for c in cases]
     clear = {"normal": [render_clear(c, CLEAR_FRAMES) for c in cases], "hard": []}
     hard = []
@@ -213,8 +238,8 @@ def main(argv: list[str] | None = None) -> int:
     raw_lines = CNNEstimator(verify_lines=False, **models)
     for name, eps in (("normal", normal), ("hard", hard)):
         opencv = load_estimator("opencv", args.slip_network)
-        (o, o_ang), (c, c_ang) = run(opencv, eps), run(cnn, eps)
-        r, r_ang = run(raw_lines, eps)
+        (o, o_ang), (c, c_ang) = run(opencv, eps, tips), run(cnn, eps, tips)
+        r, r_ang = run(raw_lines, eps, tips)
         res = {"opencv": o, "cnn": c}
         res["no_contact"] = {
             "frames": sum(map(len, clear[name])),
