@@ -27,11 +27,11 @@ def draw_confusion(
             f"a confusion matrix of {len(labels)} labels must be {len(labels)} x "
             f"{len(labels)}, got shape {counts.shape}"
         )
-    ax.imshow(counts, cmap="Blues", vmin=0.0, vmax=max(float(counts.max()), 1.0))
-    half = 0.5 * max(float(counts.max()), 1.0)
+    top = max(float(counts.max()), 1.0)
+    ax.imshow(counts, cmap="Blues", vmin=0.0, vmax=top)
     for i in range(counts.shape[0]):
         for j in range(counts.shape[1]):
-            colour = "white" if counts[i, j] > half else "black"
+            colour = "white" if counts[i, j] > 0.5 * top else "black"
             ax.text(j, i, f"{int(counts[i, j])}", ha="center", va="center", color=colour)
     ax.set_xticks(range(len(labels)), labels)
     ax.set_yticks(range(len(labels)), labels)
