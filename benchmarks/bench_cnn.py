@@ -45,20 +45,15 @@ from tacdex.perception.cnn.augment import harden_episode
 from tacdex.perception.cnn.estimator import CNNEstimator
 from tacdex.perception.contact import CONTACT_TYPES
 from tacdex.perception.estimator import load_estimator
-from tacdex.perception.evaluation import CLEAR_FRAMES, false_contacts, line_errors, slip_event
+from tacdex.perception.evaluation import (
+    CLEAR_FRAMES,
+    false_contacts,
+    line_errors,
+    slip_event,
+    true_contact_type,
+)
 from tacdex.perception.scenarios import render_case, render_clear, sample_cases
 from tacdex.sim.frame import TactileFrame
-
-
-def true_type(f: TactileFrame, tip: bool) -> int:
-    """The frame's true contact type, an index into ``CONTACT_TYPES``: none without
-    contact, line where the simulator gives a contact line, else point for a curved tip
-    (``tip``: a sphere) and patch for a face."""
-    if f.contact_mask is None or not f.contact_mask.any():
-        return CONTACT_TYPES.index("none")
-    if np.all(np.isfinite(f.contact_line)):
-        return CONTACT_TYPES.index("line")
-    return CONTACT_TYPES.index("point" if tip else "patch")
 
 
 def run(
@@ -97,7 +92,8 @@ def run(
                     per_frame.append(math.degrees(da))
             pred.append(int(e.slip.state))
             conf[int(f.slip_state), int(e.slip.state)] += 1
-            types[true_type(f, tip), CONTACT_TYPES.index(e.contact.type)] += 1
+            truth_type = CONTACT_TYPES.index(true_contact_type(f, tip))
+            types[truth_type, CONTACT_TYPES.index(e.contact.type)] += 1
         event = slip_event([int(f.slip_state) for f in frames], pred)
         if event is not None:
             events += 1

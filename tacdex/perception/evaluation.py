@@ -3,8 +3,9 @@
 :func:`evaluate` renders ``n`` random episodes (:mod:`tacdex.perception.scenarios`) with the
 simulator, runs the OpenCV estimator on every frame using only the images, the reference and
 ``mm_per_px``, and compares with the simulator's ground truth: line angle and offset
-errors, contact IoU, per-frame slip accuracy over the four states, F1 of partial slip, how
-early partial slip is flagged before gross slip, and per-stage latency. Each episode's
+errors, contact IoU, the contact type (:func:`true_contact_type`), per-frame slip accuracy
+over the four states, F1 of partial slip, how early partial slip is flagged before gross
+slip, and per-stage latency. Each episode's
 sensor also gives a few frames with the object held clear of the gel
 (:func:`~tacdex.perception.scenarios.render_clear`, run as a sequence of their own): the
 fraction the estimator reports as contact is ``no_contact.false_contact_rate``.
@@ -20,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from tacdex.errors import InputError
+from tacdex.perception.contact import CONTACT_TYPES
 from tacdex.perception.estimator import (
     Estimator,
     OpenCVEstimator,
@@ -48,6 +50,17 @@ def line_errors(
     return abs(wrapped), abs(off - gt_offset)
 
 
+def true_contact_type(frame: TactileFrame, tip: bool) -> str:
+    """The frame's true contact type (one of ``CONTACT_TYPES``): ``none`` without contact,
+    ``line`` where the simulator gives a contact line (a box edge, a cylinder's side), else
+    ``point`` for a curved tip (``tip``: the object is a sphere) and ``patch`` for a face."""
+    if frame.contact_mask is None or not frame.contact_mask.any():
+        return "none"
+    if np.all(np.isfinite(frame.contact_line)):
+        return "line"
+    return "point" if tip else "patch"
+
+
 def iou(a: np.ndarray, b: np.ndarray) -> float:
     """Intersection over union of two boolean masks (1 when both are empty)."""
     union = np.count_nonzero(a | b)
@@ -62,6 +75,7 @@ class _Acc:
     line_frames: int = 0
     ious: list[float] = field(default_factory=list)
     confusion: np.ndarray = field(default_factory=lambda: np.zeros((4, 4), np.int64))
+    types: np.ndarray = field(default_factory=lambda: np.zeros((len(CONTACT_TYPES),) * 2, np.int64))
     leads_ms: list[float] = field(default_factory=list)
     events: int = 0
     early: int = 0
@@ -74,7 +88,11 @@ class _Acc:
 
 
 def _episode(
-    acc: _Acc, frames: list[TactileFrame], case_idx: int, est: Estimator | None = None
+    acc: _Acc,
+    frames: list[TactileFrame],
+    case_idx: int,
+    est: Estimator | None = None,
+    tip: bool = False,
 ) -> list[int]:
     est = OpenCVEstimator() if est is None else est
     est.reset()
@@ -99,6 +117,8 @@ def _episode(
             acc.ious.append(iou(e.contact.mask, f.contact_mask))
         pred.append(int(e.slip.state))
         acc.confusion[int(f.slip_state), int(e.slip.state)] += 1
+        truth_type = CONTACT_TYPES.index(true_contact_type(f, tip))
+        acc.types[truth_type, CONTACT_TYPES.index(e.contact.type)] += 1
     event = slip_event([int(f.slip_state) for f in frames], pred)
     if event is not None:
         acc.events += 1
@@ -210,7 +230,7 @@ def evaluate(
 
             radius_px = case.sensor.marker_radius_mm / fr[0].mm_per_px
             fr, clear = harden_episode(fr, clear, radius_px, np.random.default_rng([seed, i, 99]))
-        _episode(acc, fr, i, est)
+        _episode(acc, fr, i, est, tip=case.scenario.object == "sphere")
         acc.clear_frames += len(clear)
         acc.false_contacts += false_contacts(est, clear)
         if report is not None:
@@ -231,6 +251,14 @@ def evaluate(
         if acc.line_frames == 0
         else 1.0 - acc.line_missed / acc.line_frames,
         "contact_iou": {"median": float(np.median(acc.ious)) if acc.ious else None},
+        # over the frames in contact (rows 1-3, see true_contact_type)
+        "contact_type_accuracy": float(np.trace(acc.types[1:, 1:]) / acc.types[1:].sum())
+        if acc.types[1:].sum()
+        else None,
+        "contact_type_confusion": {
+            "labels": list(CONTACT_TYPES),
+            "rows_truth_cols_estimate": acc.types.tolist(),
+        },
         "slip_accuracy": float(np.trace(conf) / total) if total else None,
         "slip_f1_partial": _f1(conf, int(SlipState.PARTIAL)),
         "slip_confusion": {

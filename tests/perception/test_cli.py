@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from perc_helpers import box_edge_frame, run_cli
 
@@ -184,6 +185,15 @@ def test_eval_json(capsys, tmp_path):
     assert 0 <= lead["events_with_partial_phase"] <= lead["events"]
     assert "fraction_detected_before_gross_with_partial_phase" in lead
     assert set(d["latency_ms"]) == {"markers", "contact", "slip"}
+    # the contact type: every rendered frame counted once, truth by rows
+    types = d["contact_type_confusion"]
+    assert types["labels"] == ["none", "point", "line", "patch"]
+    counts = np.array(types["rows_truth_cols_estimate"])
+    assert counts.sum() == d["frames"]
+    in_contact = counts[1:]
+    assert d["contact_type_accuracy"] == pytest.approx(
+        np.trace(in_contact[:, 1:]) / in_contact.sum()
+    )
     # each episode's sensor with the object held clear of the gel: no contact to report
     assert d["no_contact"] == {"frames": 2 * CLEAR_FRAMES, "false_contact_rate": 0.0}
     assert (tmp_path / "r.png").stat().st_size > 1000
