@@ -273,12 +273,13 @@ def process_images(
     source, out = Path(source), Path(out)
     _check_out(out)
     rgb_ref = read_image(reference)
-    names = [f.name for f in list_image_files(source)] if source.is_dir() else []
+    # a reference kept in the folder of frames is not one of them
+    names = [f.name for f in list_image_files(source, reference)] if source.is_dir() else []
     est = estimator()
     est.reset()
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
-    for rgb in iter_sequence(source):
+    for rgb in iter_sequence(source, exclude=reference):
         if rgb.shape != rgb_ref.shape:
             raise InputError(
                 f"frame {len(rows)} has shape {rgb.shape}, the reference {rgb_ref.shape}"

@@ -32,7 +32,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="no-contact reference image (PNG/JPEG); with --camera it may be left out: the "
         "median of the first --reference-frames frames (gel untouched) is used",
     )
-    p.add_argument("--sequence", help="folder of images (sorted by name) or a video file")
+    p.add_argument(
+        "--sequence",
+        help="folder of images (sorted by name; the --reference file, if it is there, is not "
+        "a frame) or a video file",
+    )
     p.add_argument(
         "--camera", type=int, metavar="INDEX", help="live sensor camera (OpenCV device index)"
     )

@@ -117,22 +117,29 @@ def write_image(path: str | Path, rgb: np.ndarray) -> None:
     tmp.replace(p)
 
 
-def list_image_files(folder: str | Path) -> list[Path]:
-    """Image files of a folder, sorted by name."""
+def list_image_files(folder: str | Path, exclude: str | Path | None = None) -> list[Path]:
+    """Image files of a folder, sorted by name; ``exclude`` (a file, e.g. the no-contact
+    reference kept beside the frames) is left out."""
     p = Path(folder)
-    files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file())
+    skip = Path(exclude).resolve() if exclude is not None else None
+    files = sorted(
+        f
+        for f in p.iterdir()
+        if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file() and f.resolve() != skip
+    )
     if not files:
         raise InputError(f"folder contains no image files ({', '.join(IMAGE_SUFFIXES)}): {p}")
     return files
 
 
-def iter_sequence(source: str | Path) -> Iterator[np.ndarray]:
-    """Yield the RGB frames of an image folder (sorted by file name) or of a video file."""
+def iter_sequence(source: str | Path, exclude: str | Path | None = None) -> Iterator[np.ndarray]:
+    """Yield the RGB frames of an image folder (sorted by file name, ``exclude`` left out:
+    see :func:`list_image_files`) or of a video file."""
     p = Path(source)
     if not p.exists():
         raise InputError(f"sequence not found: {p}")
     if p.is_dir():
-        for f in list_image_files(p):
+        for f in list_image_files(p, exclude):
             yield read_image(f)
         return
     if p.suffix.lower() in IMAGE_SUFFIXES:

@@ -60,8 +60,8 @@ class CameraConfig:
 
     Attributes:
         source: camera index (int), or a video file or image folder (path).
-        reference: no-contact image file; None: the median of the first
-            ``reference_frames`` frames.
+        reference: no-contact image file (kept in a source folder of images, it is not
+            one of its frames); None: the median of the first ``reference_frames`` frames.
         reference_frames: frames averaged into the reference when ``reference`` is None.
         calibration: ``tacdex calibrate --out`` JSON: frames are rectified, and its scale is
             the default ``mm_per_px``.
@@ -127,7 +127,7 @@ class CameraGelSlim:
                 raise InputError(f"sensor source not found: {p}")
             if p.is_dir():
                 self.fps = config.fps or 90.0
-                return iter_sequence(p)
+                return iter_sequence(p, exclude=config.reference)  # not a frame of it
             if p.suffix.lower() in IMAGE_SUFFIXES:
                 raise InputError(f"a single image is not a sensor stream: {p}")
         if capture is None:

@@ -181,3 +181,27 @@ def test_sim_render_png_dir_feeds_tacdex_estimate(tmp_path, capsys):
     assert "--png-dir" in capsys.readouterr().err
     assert not (tmp_path / "other.npz").exists()
     assert (tmp_path / "busy" / "keep.txt").read_text() == "mine"
+
+
+def test_a_reference_kept_among_the_frames_is_not_a_frame(tmp_path, capsys):
+    from tacdex.datasets.process import process_images
+    from tacdex.perception.io import read_image, write_image
+
+    out, png = tmp_path / "edge.npz", tmp_path / "edge_png"
+    args = ["sim", "render", "--object", "box", "--size-mm", "30,20,20", "--press-mm", "0.5"]
+    assert main([*args, "--frames", "4", "--out", str(out), "--png-dir", str(png)]) == 0
+    capsys.readouterr()
+    frames = png / "frames"
+    # the reference copied in beside the frames, sorting first ("000000.png" > "0.png")
+    ref = frames / "0.png"
+    write_image(ref, read_image(png / "reference.png"))
+    cmd = ["estimate", "--sequence", str(frames), "--reference", str(ref), "--json"]
+    assert main(cmd) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert len(lines) == 4
+    with np.load(out, allow_pickle=False) as d:
+        edge = np.all(np.isfinite(d["contact_line"]), axis=1)
+    # frame 0 of the estimates is the sequence's first frame, not the untouched reference
+    assert edge[0] and lines[0]["contact"]
+    summary = process_images(frames, ref, tmp_path / "r.h5", mm_per_px=0.106)
+    assert summary["frames"] == 4
