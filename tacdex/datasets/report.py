@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from tacdex.datasets.estimators import CONTACT_TYPES
 from tacdex.datasets.schema import OBJECT_KINDS
 from tacdex.datasets.shard import atomic_write_text, temp_path
 from tacdex.sim.frame import SlipState
@@ -38,10 +39,23 @@ def _stats(values: np.ndarray, scale: float = 1.0) -> dict[str, float | int]:
     return {"n": int(v.size), "median": float(np.median(v)), "p95": float(np.percentile(v, 95))}
 
 
+def true_contact_types(truth: dict[str, np.ndarray]) -> np.ndarray:
+    """Every frame's true contact type, as a results file's ``contact_type`` code
+    (:data:`~tacdex.datasets.estimators.CONTACT_TYPES`): none without contact, line where
+    the simulator gives a contact line, else point for a sphere and patch for the rest (a
+    box face), as :func:`tacdex.perception.evaluation.true_contact_type` counts them."""
+    codes = np.full(truth["slip_state"].shape, CONTACT_TYPES.index("patch"), np.int64)
+    codes[truth["object_kind"] == OBJECT_KINDS.index("sphere")] = CONTACT_TYPES.index("point")
+    codes[np.all(np.isfinite(truth["contact_line"]), axis=1)] = CONTACT_TYPES.index("line")
+    codes[truth["slip_state"] == SlipState.NONE] = CONTACT_TYPES.index("none")
+    return codes
+
+
 def _subset_metrics(
     est: dict[str, np.ndarray], truth: dict[str, np.ndarray], sel: np.ndarray
 ) -> dict:
     true_contact = truth["slip_state"][sel] != SlipState.NONE
+    touching = sel & (truth["slip_state"] != SlipState.NONE)
     both = sel & np.all(np.isfinite(truth["contact_line"]), axis=1)
     found = both & np.all(np.isfinite(est["line"]), axis=1)
     angle, offset = line_errors(est["line"][found], truth["contact_line"][found])
@@ -50,6 +64,12 @@ def _subset_metrics(
         "frames": int(sel.sum()),
         "contact_accuracy": float(np.mean(est["contact"][sel] == true_contact))
         if sel.any()
+        else math.nan,
+        # over the frames in contact: the estimated type is the true one
+        "contact_type_accuracy": float(
+            np.mean(est["contact_type"][touching] == true_contact_types(truth)[touching])
+        )
+        if touching.any()
         else math.nan,
         "line_frames": int(both.sum()),
         "line_detection_rate": float(found.sum() / both.sum()) if both.any() else math.nan,

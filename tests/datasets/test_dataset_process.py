@@ -32,6 +32,7 @@ class DiffEstimator:
         return {
             "area_mm2": float(diff),
             "contact": diff > 85.0,
+            "contact_type": 1 + self.count % 3,  # line, patch, point in turn
             "slip_state": (self.count - 1) % 4,
             "line": (0.1, 1e-3, 2e-3),
         }
@@ -69,6 +70,13 @@ def test_process_dataset_matches_direct_computation(dataset, tmp_path, workers):
     metrics = json.loads((tmp_path / "results.report.json").read_text())
     assert metrics["slip_accuracy"] == pytest.approx(np.mean(truth == np.tile(np.arange(4), 6)))
     assert np.sum(metrics["slip_confusion"]["counts"]) == 24
+    # ... and its contact type accuracy a direct count over the frames in contact (the
+    # synthetic episodes' contact lines are all finite: every contact frame is a line)
+    estimated = np.tile(1 + np.arange(1, 5) % 3, 6)
+    touching = truth != 0
+    assert np.all(np.isfinite(np.concatenate([a["contact_line"] for a, _ in episodes])))
+    want_type = np.mean(estimated[touching] == 1)
+    assert metrics["contact_type_accuracy"] == pytest.approx(want_type)
     assert (tmp_path / "results.report.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -180,3 +188,17 @@ def test_process_cli_names_a_missing_source(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"SOURCE not found: {missing}" in err
     assert not (tmp_path / "r.h5").exists()
+
+
+def test_true_contact_types_by_shape():
+    from tacdex.datasets.estimators import CONTACT_TYPES
+    from tacdex.datasets.report import true_contact_types
+
+    nan = np.nan
+    truth = {
+        "slip_state": np.array([0, 1, 2, 3, 1], np.uint8),
+        "contact_line": np.array([[nan] * 3, [0.1, 0.0, 0.02], [nan] * 3, [nan] * 3, [nan] * 3]),
+        "object_kind": np.array([0, 0, 2, 0, 1]),  # box, box, sphere, box, cylinder
+    }
+    names = [CONTACT_TYPES[c] for c in true_contact_types(truth)]
+    assert names == ["none", "line", "point", "patch", "patch"]
