@@ -55,7 +55,7 @@ def _subset_metrics(
     est: dict[str, np.ndarray], truth: dict[str, np.ndarray], sel: np.ndarray
 ) -> dict:
     true_contact = truth["slip_state"][sel] != SlipState.NONE
-    touching = sel & (truth["slip_state"] != SlipState.NONE)
+    touching = sel & (truth["contact_type"] != CONTACT_TYPES.index("none"))
     both = sel & np.all(np.isfinite(truth["contact_line"]), axis=1)
     found = both & np.all(np.isfinite(est["line"]), axis=1)
     angle, offset = line_errors(est["line"][found], truth["contact_line"][found])
@@ -67,7 +67,7 @@ def _subset_metrics(
         else math.nan,
         # over the frames in contact: the estimated type is the true one
         "contact_type_accuracy": float(
-            np.mean(est["contact_type"][touching] == true_contact_types(truth)[touching])
+            np.mean(est["contact_type"][touching] == truth["contact_type"][touching])
         )
         if touching.any()
         else math.nan,
@@ -99,6 +99,7 @@ def evaluate(est: dict[str, np.ndarray], truth: dict[str, np.ndarray]) -> dict[s
     """
     n = truth["slip_state"].shape[0]
     everything = np.ones(n, dtype=bool)
+    truth = {**truth, "contact_type": true_contact_types(truth)}  # once, for every subset
     metrics: dict[str, Any] = _subset_metrics(est, truth, everything)
     known = est["slip_state"] >= 0
     confusion = np.zeros((N_SLIP, N_SLIP), dtype=np.int64)
