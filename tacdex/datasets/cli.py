@@ -43,6 +43,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
         image_randomisation=not args.no_randomisation,
         compression=args.compression,
         image_compression=args.image_compression,
+        scenarios=args.scenarios,
     )
     new: list[dict] = []
     t0 = time.perf_counter()
@@ -137,6 +138,7 @@ def cmd_process(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``dataset`` (generate, info, verify, process) to the ``tacdex`` parser."""
+    from tacdex.datasets.config import SCENARIO_SOURCES
     from tacdex.sim.config import SENSORS
 
     p = sub.add_parser("dataset", help="generate, inspect, verify and process tactile datasets")
@@ -183,6 +185,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=("lzf", "gzip", "none"),
         default="none",
         help="compression of the camera images (default none)",
+    )
+    g.add_argument(
+        "--scenarios",
+        choices=SCENARIO_SOURCES,
+        default="scripted",
+        help="episode distribution: the generator's own ranges (scripted, default) or tacdex "
+        "eval's held-out draw from this dataset's seeds (eval; --frames 36 gives its timing)",
     )
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_generate)

@@ -16,6 +16,10 @@ from tacdex.errors import ConfigError
 from tacdex.sim.config import SENSORS, SensorConfig, sensor_config
 
 COMPRESSIONS: tuple[str, ...] = ("lzf", "gzip", "none")
+#: Where episodes are drawn from: ``scripted`` (:func:`tacdex.datasets.episodes.sample_episode`'s
+#: own ranges) or ``eval`` (the held-out draw of ``tacdex eval``,
+#: :func:`tacdex.perception.scenarios.draw_case`, from the dataset's own episode seeds).
+SCENARIO_SOURCES: tuple[str, ...] = ("scripted", "eval")
 MAX_EPISODES = 10_000_000
 
 
@@ -42,6 +46,11 @@ class GeneratorConfig:
             (level 1) or ``none``.
         image_compression: the same for the camera images ``rgb`` / ``rgb_ref``; ``none`` by
             default (noisy images barely compress, and compression halves the speed).
+        scenarios: where episodes are drawn from (:data:`SCENARIO_SOURCES`): ``scripted``
+            (the default) or ``eval``, the distribution of ``tacdex eval``'s held-out sets
+            (its objects, poses, presses, slides, friction and image options; the sensor's
+            own marker radius; the first sixth of the frames press in, so ``--frames 36``
+            gives the eval's 6 + 30 frames and its slide speeds).
     """
 
     seed: int = 0
@@ -53,6 +62,7 @@ class GeneratorConfig:
     image_randomisation: bool = True
     compression: str = "lzf"
     image_compression: str = "none"
+    scenarios: str = "scripted"
 
     def __post_init__(self) -> None:
         _check_int("seed", self.seed, 0, 2**63 - 1)
@@ -69,6 +79,8 @@ class GeneratorConfig:
         for name in ("compression", "image_compression"):
             if getattr(self, name) not in COMPRESSIONS:
                 raise ConfigError(name, getattr(self, name), f"one of {list(COMPRESSIONS)}")
+        if self.scenarios not in SCENARIO_SOURCES:
+            raise ConfigError("scenarios", self.scenarios, f"one of {list(SCENARIO_SOURCES)}")
         self.sensor_config()  # the scaled sensor must itself be valid
 
     @property
@@ -93,8 +105,15 @@ class GeneratorConfig:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-serialisable dict of the fields."""
-        return dataclasses.asdict(self)
+        """Plain JSON-serialisable dict of the fields.
+
+        ``scenarios`` is left out at its default, so datasets made before it existed keep
+        their stored configuration (and resume) unchanged.
+        """
+        data = dataclasses.asdict(self)
+        if data["scenarios"] == "scripted":
+            del data["scenarios"]
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> GeneratorConfig:

@@ -5,6 +5,10 @@ random size and pose pressed into the gel, then slid and twisted, with random fr
 image randomisation (noise, vignetting, uneven and jittered lights). Sizes and offsets scale
 with the sensor's footprint so every sensor sees contacts of similar relative size. A few
 episodes (:data:`NO_CONTACT_FRACTION`) press beside the gel pad, giving no-contact frames.
+
+With ``GeneratorConfig(scenarios="eval")`` the episodes are drawn instead as ``tacdex
+eval`` draws its held-out cases (:func:`sample_eval_episode`): training data from the
+distribution the estimators are scored on, from seeds of its own.
 """
 
 from __future__ import annotations
@@ -64,7 +68,8 @@ class EpisodeParams:
 
 
 def sample_episode(rng: np.random.Generator, config: GeneratorConfig) -> EpisodeParams:
-    """Draw one episode's parameters from ``rng`` (a fixed number of draws, fixed order)."""
+    """Draw one ``scripted`` episode's parameters from ``rng`` (a fixed number of draws,
+    fixed order); :func:`sample_eval_episode` is the ``eval`` source's draw."""
     fx, fy = config.sensor_config().footprint_m
     f = min(fx, fy)
     u = rng.random(16)  # every random number of the episode, drawn at once
@@ -108,16 +113,63 @@ def sample_episode(rng: np.random.Generator, config: GeneratorConfig) -> Episode
     )
 
 
-def scenario(params: EpisodeParams, frames: int) -> Any:
+def approach_frames(config: GeneratorConfig) -> int:
+    """Frames of an episode that press in from first touch, before the slide: a quarter
+    (``scripted``) or, as ``tacdex eval``'s 6 of 36, a sixth (``eval``)."""
+    n = config.frames_per_episode
+    return n // 6 if config.scenarios == "eval" else n // 4
+
+
+def sample_eval_episode(
+    rng: np.random.Generator, config: GeneratorConfig
+) -> tuple[EpisodeParams, int]:
+    """One episode of ``tacdex eval``'s held-out distribution, and its render seed.
+
+    The draw is :func:`tacdex.perception.scenarios.draw_case`'s (the same numbers in the
+    same order), so an episode seed gives the eval case that a stream of that seed gives.
+    The case's marker radius is not applied: episodes keep the sensor's, and the training
+    augmentation varies marker size. Without ``image_randomisation`` the image options
+    are zero.
+    """
+    from tacdex.perception.scenarios import draw_case
+
+    n = config.frames_per_episode
+    approach = approach_frames(config)
+    case = draw_case(rng, n - approach, approach, config.sensor_config())
+    sc, opts = case.scenario, case.options
+    size_m = tuple(s * 1e-3 for s in sc.size_mm) + (0.0,) * (3 - len(sc.size_mm))
+    image = (
+        (opts.noise_std, opts.vignetting, opts.light_gradient, opts.light_jitter)
+        if config.image_randomisation
+        else (0.0, 0.0, 0.0, 0.0)
+    )
+    params = EpisodeParams(
+        object_kind=OBJECT_KINDS.index(sc.object),
+        size_m=tuple(float(v) for v in size_m),
+        rpy_rad=tuple(float(a) for a in sc.rpy_rad),
+        offset_m=(float(sc.offset_m[0]), float(sc.offset_m[1])),
+        press_m=float(sc.press_m),
+        slide_m=(float(sc.slide_m[0]), float(sc.slide_m[1])),
+        twist_rad=float(sc.twist_rad),
+        friction=float(sc.friction),
+        noise_std=float(image[0]),
+        vignetting=float(image[1]),
+        light_gradient=float(image[2]),
+        light_jitter=float(image[3]),
+    )
+    return params, case.seed
+
+
+def scenario(params: EpisodeParams, frames: int, approach: int | None = None) -> Any:
     """The simulator's :class:`~tacdex.sim.ScriptedPress` for ``params``.
 
-    The first quarter of the ``frames`` presses in from first touch (no slide); the rest
-    hold the press while the slide and twist ramp up.
+    The first ``approach`` of the ``frames`` (default: a quarter) press in from first
+    touch (no slide); the rest hold the press while the slide and twist ramp up.
     """
     from tacdex.sim import ScriptedPress
 
     n_size = {"box": 3, "cylinder": 2, "sphere": 1}[params.object]
-    approach = frames // 4
+    approach = frames // 4 if approach is None else approach
     return ScriptedPress(
         object=params.object,
         size_mm=tuple(s * 1e3 for s in params.size_m[:n_size]),
@@ -143,16 +195,19 @@ def render_episode(seed: int, config: GeneratorConfig) -> tuple[dict[str, np.nda
     from tacdex.sim.frame import stack_frames
 
     rng = np.random.default_rng(seed)
-    params = sample_episode(rng, config)
+    if config.scenarios == "eval":
+        params, render_seed = sample_eval_episode(rng, config)
+    else:
+        params = sample_episode(rng, config)
+        render_seed = int(rng.integers(0, 2**63 - 1))
     options = ImageOptions(
         noise_std=params.noise_std,
         vignetting=params.vignetting,
         light_gradient=params.light_gradient,
         light_jitter=params.light_jitter,
     )
-    render_seed = int(rng.integers(0, 2**63 - 1))
     frames = render_scripted(
-        scenario(params, config.frames_per_episode),
+        scenario(params, config.frames_per_episode, approach_frames(config)),
         config=config.sensor_config(),
         options=options,
         seed=render_seed,

@@ -2,9 +2,10 @@
 
 :func:`sample_cases` draws object kinds and sizes, poses, press depths, slides,
 twists, friction and image randomisation (noise, lighting, vignetting, marker size) from
-one seed; the same seed gives the same scenarios. :func:`render_case` renders an
-episode; :func:`render_clear` the same sensor with the object held clear of the gel
-(frames without contact, for false contacts).
+one seed; the same seed gives the same scenarios. :func:`draw_case` is one such draw
+(``tacdex dataset generate --scenarios eval`` draws its episodes with it).
+:func:`render_case` renders an episode; :func:`render_clear` the same sensor with the object
+held clear of the gel (frames without contact, for false contacts).
 """
 
 from __future__ import annotations
@@ -70,6 +71,32 @@ def _scenario(rng: np.random.Generator, frames: int, approach: int) -> ScriptedP
     )
 
 
+def draw_case(
+    rng: np.random.Generator,
+    frames: int = 30,
+    approach_frames: int = 6,
+    sensor: SensorConfig | None = None,
+) -> EvalCase:
+    """One held-out episode drawn from ``rng``: the draw :func:`sample_cases` repeats.
+
+    Args:
+        rng: the random stream (advanced by a fixed sequence of draws).
+        frames: frames at full press (the slide and twist ramp over them).
+        approach_frames: frames pressing in from first touch before those.
+        sensor: the sensor whose marker radius is drawn (default: ``gelslim3``); sizes,
+            offsets and slides are in mm as for the GelSlim 3 whatever the sensor.
+    """
+    sc = _scenario(rng, frames, approach_frames)
+    sensor = (sensor or gelslim3()).with_(marker_radius_mm=float(rng.uniform(0.25, 0.4)))
+    opts = ImageOptions(
+        noise_std=float(rng.uniform(0.0, 5.0)),
+        vignetting=float(rng.uniform(0.0, 0.4)),
+        light_gradient=float(rng.uniform(0.0, 0.2)),
+        light_jitter=float(rng.uniform(0.0, 0.2)),
+    )
+    return EvalCase(sc, sensor, opts, int(rng.integers(0, 2**31 - 1)))
+
+
 def sample_cases(seed: int, n: int, frames: int = 30, approach_frames: int = 6) -> list[EvalCase]:
     """``n`` random episodes from ``seed`` (objects, motions, friction, image options)."""
     if not (isinstance(n, int) and n >= 1):
@@ -78,18 +105,7 @@ def sample_cases(seed: int, n: int, frames: int = 30, approach_frames: int = 6) 
         raise ConfigError("seed", seed, "an integer >= 0")
     rng = np.random.default_rng(seed)
     base = gelslim3()
-    out = []
-    for _ in range(n):
-        sc = _scenario(rng, frames, approach_frames)
-        sensor = base.with_(marker_radius_mm=float(rng.uniform(0.25, 0.4)))
-        opts = ImageOptions(
-            noise_std=float(rng.uniform(0.0, 5.0)),
-            vignetting=float(rng.uniform(0.0, 0.4)),
-            light_gradient=float(rng.uniform(0.0, 0.2)),
-            light_jitter=float(rng.uniform(0.0, 0.2)),
-        )
-        out.append(EvalCase(sc, sensor, opts, int(rng.integers(0, 2**31 - 1))))
-    return out
+    return [draw_case(rng, frames, approach_frames, base) for _ in range(n)]
 
 
 def render_case(case: EvalCase) -> list[TactileFrame]:

@@ -271,3 +271,50 @@ def test_process_takes_the_slip_network_and_records_it(reference, tmp_path, caps
     with h5py.File(tmp_path / "r3.h5", "r") as f:
         assert json.loads(f.attrs["slip_network"]) == "frame"
         np.testing.assert_array_equal(f["estimates/slip_state"][()], slips["frame"])
+
+
+def test_eval_scenarios_are_the_eval_draw(tmp_path, capsys):
+    """``--scenarios eval``: each episode is the case ``tacdex eval``'s draw gives from the
+    episode's seed, rendered on the dataset's sensor (the case's own marker radius aside)."""
+    from tacdex.perception.scenarios import draw_case, sample_cases
+    from tacdex.sim.frame import stack_frames
+    from tacdex.sim.scripted import render_scripted
+
+    # the draw sample_cases repeats: a stream of seed S gives its first case
+    assert draw_case(np.random.default_rng(11)) == sample_cases(11, 1)[0]
+
+    root = tmp_path / "eval"
+    args = ["--sensor", "gelsight_mini", "--image-scale", "0.5", "--frames", "12", "--quiet"]
+    argv = ["dataset", "generate", "--out", str(root), "--episodes", "3", "--workers", "1"]
+    assert cli_main([*argv, "--seed", "5", "--scenarios", "eval", *args]) == 0
+    capsys.readouterr()
+    config = GeneratorConfig(
+        seed=5,
+        episodes=3,
+        sensor="gelsight_mini",
+        image_scale=0.5,
+        frames_per_episode=12,
+        scenarios="eval",
+    )
+    stored = json.loads((root / "dataset.json").read_text())["config"]
+    assert GeneratorConfig.from_dict(stored) == config and stored["scenarios"] == "eval"
+    # the default is left out of the stored configuration, as before the option existed
+    assert "scenarios" not in GeneratorConfig().to_dict()
+    with ShardReader(root / "shard-00000.h5") as reader:
+        for j in range(3):
+            seed = episode_seed(config.seed, j)
+            case = draw_case(np.random.default_rng(seed), 10, 2, config.sensor_config())
+            want = stack_frames(
+                render_scripted(case.scenario, config.sensor_config(), case.options, seed=case.seed)
+            )
+            got = reader.episode_arrays(j)
+            assert len(got["rgb"]) == 12  # 2 frames press in, 10 hold and slide
+            np.testing.assert_array_equal(got["rgb"], want["rgb"])
+            np.testing.assert_array_equal(got["rgb_ref"], want["rgb_ref"])
+            np.testing.assert_array_equal(got["slip_state"], want["slip_state"])
+            # sizes pass through m and back: equal to rounding
+            np.testing.assert_allclose(got["contact_line"], want["contact_line"], atol=1e-6)
+            assert reader.episodes("friction")[j] == case.scenario.friction
+            assert reader.episodes("noise_std")[j] == case.options.noise_std
+    with pytest.raises(ConfigError, match="scenarios"):
+        GeneratorConfig(scenarios="holdout")
