@@ -42,7 +42,7 @@ import numpy as np
 
 from tacdex.errors import ConfigError, InputError
 from tacdex.perception.cnn.flow import MarkerFlow
-from tacdex.perception.cnn.layout import check_input_shape, split_contact
+from tacdex.perception.cnn.layout import check_input_shape, shape_logit, split_contact
 from tacdex.perception.cnn.preprocess import (
     CLIP,
     CONTACT_SIZE,
@@ -321,6 +321,13 @@ class CNNEstimator(Estimator):
         """The slip model as a torch module (built, and torch imported, on first use)."""
         return self._slip.module()
 
+    def contact_inputs(self, rgb: np.ndarray, rgb_ref: np.ndarray) -> np.ndarray:
+        """The contact model's input (4, S, S) float32 for one frame, as :meth:`estimate`
+        prepares it (the frame halved, the reference reduced once)."""
+        rgb, rgb_ref = validate_pair(rgb, rgb_ref)
+        self._reference(rgb_ref)
+        return self.pre.inputs(self._half(rgb))[0]
+
     def contact_outputs(self, inputs: np.ndarray) -> np.ndarray:
         """Raw contact-model outputs (B, ``CONTACT_OUTPUTS``) float32 for a (B, 4, S, S)
         batch of preprocessed inputs."""
@@ -365,6 +372,9 @@ class CNNEstimator(Estimator):
         ctype = CONTACT_TYPES[int(order[0])]
         if present and ctype == "none":
             ctype = CONTACT_TYPES[int(order[1])]
+        rounded = shape_logit(row)  # point versus patch, for a model with the output
+        if rounded is not None and ctype in ("point", "patch"):
+            ctype = "point" if float(rounded[0]) > 0.0 else "patch"
         if not present:
             return ContactEstimate(
                 False,

@@ -9,7 +9,8 @@ input check (:func:`check_input_shape`) the models themselves apply
 Contact-model output (B, :data:`CONTACT_OUTPUTS`): presence logit, one logit per contact
 type (:data:`tacdex.perception.contact.CONTACT_TYPES`), the :data:`REGRESSION_FIELDS`
 (canvas units, see :func:`tacdex.perception.cnn.preprocess.line_labels`), then one
-log-variance per regressed value. Slip-model output (B, :data:`SLIP_CLASSES`): logits of
+log-variance per regressed value; a model with a shape output (``ContactCNN(shape=1)``)
+has one column more (:func:`shape_logit`). Slip-model output (B, :data:`SLIP_CLASSES`): logits of
 none / stick / partial / gross.
 """
 
@@ -50,12 +51,22 @@ def split_contact(out: Any) -> tuple:
     Takes a torch tensor (training) or a numpy array (inference) and returns the same kind.
     """
     nt = len(CONTACT_TYPES)
-    lv = out[:, 1 + nt + N_REG :]
+    lv = out[:, 1 + nt + N_REG : CONTACT_OUTPUTS]
     if isinstance(lv, np.ndarray):
         lv = np.clip(lv, LOGVAR_MIN, LOGVAR_MAX)
     else:  # a torch tensor
         lv = lv.clamp(LOGVAR_MIN, LOGVAR_MAX)
     return out[:, 0], out[:, 1 : 1 + nt], out[:, 1 + nt : 1 + nt + N_REG], lv
+
+
+def shape_logit(out: Any) -> Any:
+    """The point-versus-patch logit (B,) of a model with a shape output, else None.
+
+    It types a contact that is not a line: > 0 a point (a rounded indenter: a sphere's
+    cap), <= 0 a patch (a flat face). Fitted on the frozen network's last hidden layer by
+    ``python -m tacdex.perception.cnn.shape_fit``; the other outputs do not depend on it.
+    """
+    return out[:, CONTACT_OUTPUTS] if out.shape[1] > CONTACT_OUTPUTS else None
 
 
 def check_input_shape(shape: tuple[int, ...], channels: int, size: int, what: str) -> None:

@@ -8,8 +8,9 @@ ContactCNN output (B, ``CONTACT_OUTPUTS``), see :data:`CONTACT_FIELDS`: presence
 four contact-type logits (none, point, line, patch), the line (sin 2a, cos 2a, p0x, p0y,
 length: canvas units, see ``preprocess.line_labels``), centroid (x, y) and log area
 (canvas units), then one log-variance per regressed value (a Gaussian likelihood head:
-``exp(logvar / 2)`` is the predicted 1-sigma uncertainty); the layout lives in
-:mod:`~tacdex.perception.cnn.layout`.
+``exp(logvar / 2)`` is the predicted 1-sigma uncertainty); ``ContactCNN(shape=1)`` adds
+the point-versus-patch logit (:func:`~tacdex.perception.cnn.layout.shape_logit`). The
+layout lives in :mod:`~tacdex.perception.cnn.layout`.
 
 SlipCNN output (B, 4): logits of none / stick / partial / gross. Its input is the clip's image
 channels, and the tracked markers' flow channels too for ``SlipCNN(flow=1)``.
@@ -64,16 +65,22 @@ class ContactCNN(nn.Module):
     Four stride-2 convolutions bring the canvas to 5 x 5 cells; the first adds a learned
     per-position bias (the network can read positions, like appended coordinate channels
     but at no cost), and a fully connected head reads the cells in place. About 3.5 M
-    multiply-adds per frame.
+    multiply-adds per frame. ``shape=1`` adds one output row to the head, the
+    point-versus-patch logit (fitted afterwards on the frozen :meth:`hidden` layer).
     """
 
     kind = "contact"
     channels = CONTACT_CHANNELS
     size = CONTACT_SIZE
 
-    def __init__(self, width: int = 16, hidden: int = 128) -> None:
+    def __init__(self, width: int = 16, hidden: int = 128, shape: int = 0) -> None:
         super().__init__()
+        if shape not in (0, 1):
+            raise ConfigError("shape", shape, "0 (no shape output) or 1 (point-versus-patch)")
         self.config = {"width": int(width), "hidden": int(hidden)}
+        if shape:  # left out at 0: checkpoints without it read as before
+            self.config["shape"] = 1
+        self.outputs = CONTACT_OUTPUTS + int(shape)
         w = width
         half = self.size // 2
         self.stem = nn.Conv2d(self.channels, w, 3, stride=2, padding=1, bias=False)
@@ -90,17 +97,22 @@ class ContactCNN(nn.Module):
             nn.Flatten(),
             nn.Linear(4 * w * cells, hidden),
             nn.ReLU(inplace=True),
-            nn.Linear(hidden, CONTACT_OUTPUTS),
+            nn.Linear(hidden, self.outputs),
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 4, 80, 80) float -> (B, ``CONTACT_OUTPUTS``) raw outputs (see module doc)."""
+        """(B, 4, 80, 80) float -> (B, :attr:`outputs`) raw outputs (see module doc)."""
         check_input(x, self.channels, self.size, "ContactCNN")
         return self.head_forward(x.float())
 
     def head_forward(self, x: torch.Tensor) -> torch.Tensor:
         """The network without the input checks (for tracing and ONNX export)."""
         return self.head(self.features(self.stem(x) + self.position))
+
+    def hidden(self, x: torch.Tensor) -> torch.Tensor:
+        """The last hidden layer (B, ``hidden``) the output rows read, for a checked input."""
+        check_input(x, self.channels, self.size, "ContactCNN")
+        return self.head[:3](self.features(self.stem(x.float()) + self.position))
 
 
 class SlipCNN(nn.Module):
