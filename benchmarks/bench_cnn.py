@@ -41,10 +41,10 @@ import time
 import numpy as np
 import torch
 
+from tacdex.perception import load_estimator
 from tacdex.perception.cnn.augment import harden_episode
 from tacdex.perception.cnn.estimator import CNNEstimator
 from tacdex.perception.contact import CONTACT_TYPES
-from tacdex.perception.estimator import load_estimator
 from tacdex.perception.evaluation import (
     CLEAR_FRAMES,
     false_contacts,

@@ -30,7 +30,7 @@ from pathlib import Path
 _BUILD = r"""
 import sys, time
 t = time.perf_counter()
-from tacdex.perception.estimator import load_estimator
+from tacdex.perception import load_estimator
 load_estimator(FAMILY)
 print(time.perf_counter() - t, "torch" in sys.modules)
 """

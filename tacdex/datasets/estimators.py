@@ -72,7 +72,7 @@ class PerceptionEstimator:
     def __init__(
         self, family: str = "opencv", use_markers: bool = False, slip_network: str | None = None
     ) -> None:
-        from tacdex.perception.estimator import load_estimator
+        from tacdex.perception import load_estimator
 
         self._estimator = load_estimator(family, slip_network)
         self.family = family

@@ -184,7 +184,7 @@ def _indentation_json(
 
 def cmd_estimate(args: argparse.Namespace) -> int:
     """Run ``tacdex estimate``."""
-    from tacdex.perception.estimator import load_estimator
+    from tacdex.perception import load_estimator
     from tacdex.perception.families import check_slip_network
     from tacdex.perception.io import read_image
 

@@ -7,9 +7,9 @@ returns an :class:`Estimate` (a dataclass with :meth:`Estimate.to_json`).
 
 :func:`estimate_frame` is the one-call, stateless form used per frame by the dataset
 pipeline; :class:`OpenCVEstimator` is stateful (marker tracking and slip history) for
-sequences: call :meth:`Estimator.reset` between episodes. :func:`load_estimator` gives a
-fresh estimator of either family by name (the one call behind ``--estimator``); torch is
-imported only for the CNN family.
+sequences: call :meth:`Estimator.reset` between episodes.
+:func:`tacdex.perception.load_estimator` gives a fresh estimator of either family
+by name (the one call behind ``--estimator``); torch is imported only for the CNN family.
 """
 
 from __future__ import annotations
@@ -20,9 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tacdex.errors import ConfigError, InputError
+from tacdex.errors import InputError
 from tacdex.perception.contact import ContactConfig, ContactDetector, ContactEstimate
-from tacdex.perception.families import ESTIMATOR_NAMES, check_slip_network, slip_network_used
 from tacdex.perception.io import reference_key, validate_inputs
 from tacdex.perception.markers import (
     MarkerDetectorConfig,
@@ -211,18 +210,3 @@ def estimate_frame(
     :class:`OpenCVEstimator` over the frames of an episode for slip.
     """
     return OpenCVEstimator().estimate_images(rgb, rgb_ref, mm_per_px, markers_px).to_json()
-
-
-def load_estimator(name: str, slip_network: str | None = None) -> Estimator:
-    """A fresh estimator of family ``name``: ``opencv`` or ``cnn`` (shipped weights);
-    ``slip_network`` picks the OpenCV path's slip network
-    (:attr:`~tacdex.perception.slip.SlipConfig.network`; None: its default). Only the CNN
-    family imports torch."""
-    if name not in ESTIMATOR_NAMES:
-        raise ConfigError("estimator", name, f"one of {list(ESTIMATOR_NAMES)}")
-    check_slip_network(name, slip_network)
-    if name == "opencv":
-        return OpenCVEstimator(slip=SlipConfig(network=slip_network_used(name, slip_network)))
-    from tacdex.perception.cnn.estimator import CNNEstimator
-
-    return CNNEstimator()

@@ -21,13 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from tacdex.errors import InputError
+from tacdex.perception import load_estimator
 from tacdex.perception.contact import CONTACT_TYPES
-from tacdex.perception.estimator import (
-    Estimator,
-    OpenCVEstimator,
-    load_estimator,
-    slip_network_used,
-)
+from tacdex.perception.estimator import Estimator, OpenCVEstimator
+from tacdex.perception.families import slip_network_used
 from tacdex.perception.scenarios import render_case, render_clear, sample_cases
 from tacdex.sim.frame import SlipState, TactileFrame
 

@@ -82,7 +82,7 @@ def test_the_opencv_family_does_not_import_torch():
         "import contextlib, io, sys\n"
         "from tacdex.cli import main\n"
         "from tacdex.datasets.estimators import EstimatorFamily\n"
-        "from tacdex.perception.estimator import load_estimator\n"
+        "from tacdex.perception import load_estimator\n"
         "EstimatorFamily('opencv')(); load_estimator('opencv', 'frame')\n"
         "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"
         "    main(['estimate', '--help'])  # the CLI's parsers, every subcommand's\n"

@@ -25,7 +25,7 @@ def load_estimator(name: str, slip_network: str | None = None) -> Any:
 
     Raises :class:`tacdex.errors.ConfigError` for another name.
     """
-    from tacdex.perception.estimator import load_estimator as _load
+    from tacdex.perception import load_estimator as _load
 
     return _load(name, slip_network)
 

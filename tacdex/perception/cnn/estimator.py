@@ -21,7 +21,7 @@ norm folded, see :mod:`tacdex.perception.cnn.runtime`). Batches of frames
 (:meth:`CNNEstimator.estimate_contacts`, :meth:`CNNEstimator.estimate_sequence`, the
 ``dataset process`` path) run the models over the whole batch at once.
 
-:func:`~tacdex.perception.estimator.load_estimator` (re-exported here) picks a family by
+:func:`~tacdex.perception.load_estimator` picks a family by
 name (``opencv`` or ``cnn``), as the ``--estimator`` flag of ``tacdex estimate`` / ``eval`` /
 ``dataset process`` does; it imports this module only for ``cnn``. torch is imported only
 to build a model: on ONNX Runtime a checkpoint run before starts from its cached graph
@@ -62,13 +62,7 @@ from tacdex.perception.contact import (
     EllipseEstimate,
     LineEstimate,
 )
-from tacdex.perception.estimator import (  # noqa: F401 - load_estimator & co. re-exported
-    ESTIMATOR_NAMES,
-    Estimate,
-    Estimator,
-    check_slip_network,
-    load_estimator,
-)
+from tacdex.perception.estimator import Estimate, Estimator
 from tacdex.perception.io import reference_key, validate_inputs, validate_mm_per_px, validate_pair
 from tacdex.perception.markers import MarkerTrack, MarkerTracker, detect_markers
 from tacdex.perception.slip import SlipEstimate
