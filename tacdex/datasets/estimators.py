@@ -61,7 +61,7 @@ class PerceptionEstimator:
 
     Args:
         family: ``"opencv"`` (marker tracking, image moments) or ``"cnn"`` (the shipped
-            convnets); see :func:`tacdex.perception.cnn.load_estimator`.
+            convnets); see :func:`tacdex.perception.load_estimator`.
         use_markers: pass the dataset's stored ``markers_px`` to the estimator instead of
             detecting markers in the image. Off by default: in a simulated dataset they
             are the true positions, which a real sensor does not give.
