@@ -120,3 +120,22 @@ def test_shipped_contact_model_types_spheres_as_points_and_faces_as_patches():
         types = [est.estimate(f).contact.type for f in frames if f.contact_mask.any()]
         assert len(types) >= 8
         assert types.count(want) >= 0.8 * len(types), (want, types)
+
+
+def test_the_fit_command_refuses_bad_arguments_before_rendering(tmp_path, capsys):
+    from tacdex.perception.cnn.models import SlipCNN
+    from tacdex.perception.cnn.shape_fit import main
+
+    slip = save_checkpoint(SlipCNN(width=4, hidden=8), tmp_path / "slip.pt")
+    out = tmp_path / "out.pt"
+    for argv, said in (
+        (["--contact", str(tmp_path / "none.pt")], "not found"),
+        (["--contact", str(slip)], "expected a 'contact' model"),
+        (["--l2", "-1"], "--l2"),
+        (["--seeds", "x"], "seed"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            main([*argv, "--out", str(out)])
+        assert exit_info.value.code == 2
+        assert said in capsys.readouterr().err
+    assert not out.exists()

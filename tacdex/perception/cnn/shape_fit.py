@@ -144,6 +144,7 @@ def _accuracy(z: np.ndarray, y: np.ndarray) -> float | None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from tacdex.errors import ConfigError, InputError
     from tacdex.perception.cnn.checkpoint import load_checkpoint, save_checkpoint
     from tacdex.perception.cnn.estimator import SHIPPED
     from tacdex.perception.slip_fit import checked_seeds, collect_seeds
@@ -157,10 +158,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(SHIPPED["contact"]), help="output checkpoint")
     args = ap.parse_args(argv)
     seeds = checked_seeds(ap, args)
+    if not (math.isfinite(args.l2) and args.l2 >= 0):
+        ap.error(f"--l2 must be a number >= 0, got {args.l2}")
+    try:  # a missing file or a checkpoint of the other kind ends here, before any render
+        model, meta = load_checkpoint(args.contact or SHIPPED["contact"], "contact")
+    except InputError as exc:
+        ap.error(str(exc))
     args_seeds = [(s, args.n, args.contact) for s in seeds]
     h, y, _, look = collect_seeds(_collect_seed, args_seeds, args.workers)
-    w, b = fit_logistic(h, y, args.l2)
-    model, meta = load_checkpoint(args.contact or SHIPPED["contact"], "contact")
+    try:
+        w, b = fit_logistic(h, y, args.l2)
+    except ConfigError as exc:  # no sphere or no face among the seeds' episodes
+        ap.error(f"{exc}; give more seeds or episodes (--seeds, --n)")
     z = h @ w + b
     fit = {
         "seeds": args.seeds,
