@@ -71,6 +71,8 @@ def test_the_logistic_fit_is_at_its_optimum():
     np.testing.assert_allclose(xs.T @ r / n + 2 * l2 * ws, 0.0, atol=1e-6)
     assert abs(r.mean()) < 1e-6
     assert np.mean((z > 0) == (y == 1)) > 0.75  # the informative columns carry it
+    w32, b32 = fit_logistic(h.astype(np.float32), y, l2)  # any float features
+    np.testing.assert_allclose(h @ w32 + b32, h @ w + b, atol=1e-3)
     with pytest.raises(ConfigError, match="labels"):
         fit_logistic(h, np.zeros(n, np.int64))
 

@@ -94,6 +94,7 @@ def fit_logistic(
         raise ConfigError("labels", np.unique(y).tolist(), "frames of both classes")
     if not (math.isfinite(l2) and l2 >= 0):
         raise ConfigError("l2", l2, "a number >= 0")
+    h = np.asarray(h, np.float64)
     mu, sd = h.mean(axis=0), h.std(axis=0) + 1e-6
     X = torch.from_numpy((h - mu) / sd)
     Y = torch.from_numpy(y.astype(np.float64))
