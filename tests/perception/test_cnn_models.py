@@ -108,6 +108,11 @@ def test_checkpoint_kind_version_and_damage(tmp_path, monkeypatch):
     torch.save({"tensors": data["tensors"], "metadata": json.dumps(meta)}, tmp_path / "w.pt")
     with pytest.raises(InputError, match="do not fit"):
         load_checkpoint(tmp_path / "w.pt")
+    for config in ({"width": 16, "depth": 3}, {"width": 16, "shape": 9}):  # another version's
+        meta["config"] = config
+        torch.save({"tensors": data["tensors"], "metadata": json.dumps(meta)}, tmp_path / "c.pt")
+        with pytest.raises(InputError, match="another tacdex version"):
+            load_checkpoint(tmp_path / "c.pt")
     (tmp_path / "empty.pt").write_bytes(b"")
     with pytest.raises(InputError, match="empty"):
         load_checkpoint(tmp_path / "empty.pt")

@@ -18,7 +18,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from tacdex.errors import InputError
+from tacdex.errors import ConfigError, InputError
 from tacdex.perception.cnn.layout import CHECKPOINT_VERSION, FORMAT
 from tacdex.perception.cnn.models import MODEL_KINDS
 
@@ -146,7 +146,13 @@ def load_checkpoint(
     config = meta.get("config") or {}
     if not isinstance(config, dict) or not all(isinstance(v, int) for v in config.values()):
         raise InputError(f"{p}: bad model config {config!r}")
-    model = MODEL_KINDS[found](**config)
+    try:
+        model = MODEL_KINDS[found](**config)
+    except (TypeError, ConfigError) as exc:  # a configuration of another tacdex version
+        raise InputError(
+            f"{p}: the {found} model cannot be built with configuration {config!r} ({exc}); "
+            "the checkpoint was written by another tacdex version"
+        ) from None
     try:
         model.load_state_dict(tensors, strict=True)
     except RuntimeError as exc:
