@@ -160,16 +160,15 @@ def sample_eval_episode(
     return params, case.seed
 
 
-def scenario(params: EpisodeParams, frames: int, approach: int | None = None) -> Any:
+def scenario(params: EpisodeParams, frames: int, approach: int) -> Any:
     """The simulator's :class:`~tacdex.sim.ScriptedPress` for ``params``.
 
-    The first ``approach`` of the ``frames`` (default: a quarter) press in from first
+    The first ``approach`` of the ``frames`` (:func:`approach_frames`) press in from first
     touch (no slide); the rest hold the press while the slide and twist ramp up.
     """
     from tacdex.sim import ScriptedPress
 
     n_size = {"box": 3, "cylinder": 2, "sphere": 1}[params.object]
-    approach = frames // 4 if approach is None else approach
     return ScriptedPress(
         object=params.object,
         size_mm=tuple(s * 1e3 for s in params.size_m[:n_size]),

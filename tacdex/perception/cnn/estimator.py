@@ -323,8 +323,8 @@ class CNNEstimator(Estimator):
         return self.pre.inputs(self._half(rgb))[0]
 
     def contact_outputs(self, inputs: np.ndarray) -> np.ndarray:
-        """Raw contact-model outputs (B, ``CONTACT_OUTPUTS``) float32 for a (B, 4, S, S)
-        batch of preprocessed inputs."""
+        """Raw contact-model outputs (B, ``CONTACT_OUTPUTS``, one more with the shape row)
+        float32 for a (B, 4, S, S) batch of preprocessed inputs."""
         x = np.ascontiguousarray(inputs, np.float32)
         info = self._contact.info
         check_input_shape(x.shape, info.channels, info.size, "ContactCNN")

@@ -107,12 +107,15 @@ class ContactCNN(nn.Module):
 
     def head_forward(self, x: torch.Tensor) -> torch.Tensor:
         """The network without the input checks (for tracing and ONNX export)."""
-        return self.head(self.features(self.stem(x) + self.position))
+        return self.head[3](self._hidden(x))
 
     def hidden(self, x: torch.Tensor) -> torch.Tensor:
         """The last hidden layer (B, ``hidden``) the output rows read, for a checked input."""
         check_input(x, self.channels, self.size, "ContactCNN")
-        return self.head[:3](self.features(self.stem(x.float()) + self.position))
+        return self._hidden(x.float())
+
+    def _hidden(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head[:3](self.features(self.stem(x) + self.position))
 
 
 class SlipCNN(nn.Module):

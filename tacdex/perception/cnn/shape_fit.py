@@ -43,6 +43,7 @@ def _collect_seed(seed: int, n: int, contact_path: str | None) -> Collected:
 
     from tacdex.perception.cnn.augment import harden_frames
     from tacdex.perception.cnn.estimator import CNNEstimator
+    from tacdex.perception.evaluation import true_contact_type
     from tacdex.perception.scenarios import render_case, sample_cases
 
     torch.set_num_threads(1)
@@ -57,19 +58,17 @@ def _collect_seed(seed: int, n: int, contact_path: str | None) -> Collected:
         frames = render_case(case)
         radius_px = case.sensor.marker_radius_mm / frames[0].mm_per_px
         hard = harden_frames(frames, radius_px, np.random.default_rng([seed, i, 78]))
-        label = int(case.scenario.object == "sphere")
+        tip = case.scenario.object == "sphere"
         for look, episode in enumerate((frames, hard)):
-            kept = [
-                f
-                for f in episode
-                if f.contact_mask.any() and not np.all(np.isfinite(f.contact_line))
-            ]
+            # the eval's own truth: point or patch, the frames in contact that are not lines
+            types = [true_contact_type(f, tip) for f in episode]
+            kept = [f for f, t in zip(episode, types, strict=True) if t in ("point", "patch")]
             if not kept:
                 continue
             x = np.stack([est.contact_inputs(f.rgb, f.rgb_ref) for f in kept])
             with torch.no_grad():
                 feats.append(model.hidden(torch.from_numpy(x)).double().numpy())
-            labels += [label] * len(kept)
+            labels += [int(t == "point") for t in types if t in ("point", "patch")]
             looks += [look] * len(kept)
     width = int(model.config["hidden"])
     h = np.concatenate(feats) if feats else np.zeros((0, width))
@@ -182,8 +181,8 @@ def main(argv: list[str] | None = None) -> int:
             "hard": _accuracy(z[look == 1], y[look == 1]),
         },
     }
-    extra = {k: v for k, v in meta.items() if k not in ("format", "version", "kind", "config")}
-    extra.pop("input", None)
+    own = ("format", "version", "kind", "config", "input")  # what save_checkpoint writes
+    extra = {k: v for k, v in meta.items() if k not in own}
     save_checkpoint(with_shape_row(model, w, b), args.out, extra={**extra, "shape_fit": fit})
     print(json.dumps({**fit, "out": str(Path(args.out))}))
     return 0
