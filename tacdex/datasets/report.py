@@ -13,23 +13,16 @@ import numpy as np
 from tacdex.datasets.estimators import CONTACT_TYPES
 from tacdex.datasets.schema import OBJECT_KINDS
 from tacdex.datasets.shard import atomic_write_text, temp_path
+from tacdex.perception import scoring
 from tacdex.sim.frame import SlipState
 
 N_SLIP = len(SlipState)
 
 
 def line_errors(est_line: np.ndarray, true_line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Angle (rad, in [0, pi/2]) and offset (m) errors of (N, 3) contact lines.
-
-    A line's direction is defined modulo pi; flipping it by pi flips the sign of its offset
-    (the normal flips), so the offset error is taken for the matching orientation.
-    """
-    d = est_line[:, 0] - true_line[:, 0]
-    k = np.round(d / math.pi)
-    angle_err = np.abs(d - k * math.pi)
-    sign = np.where(k.astype(np.int64) % 2 == 0, 1.0, -1.0)
-    offset_err = np.abs(sign * est_line[:, 1] - true_line[:, 1])
-    return angle_err, offset_err
+    """Angle (rad, in [0, pi/2]) and offset (m) errors of (N, 3) contact lines (angle,
+    offset, length), by :func:`tacdex.perception.scoring.line_errors`."""
+    return scoring.line_errors(est_line[:, 0], est_line[:, 1], true_line[:, 0], true_line[:, 1])
 
 
 def _stats(values: np.ndarray, scale: float = 1.0) -> dict[str, float | int]:
@@ -41,13 +34,18 @@ def _stats(values: np.ndarray, scale: float = 1.0) -> dict[str, float | int]:
 
 def true_contact_types(truth: dict[str, np.ndarray]) -> np.ndarray:
     """Every frame's true contact type, as a results file's ``contact_type`` code
-    (:data:`~tacdex.datasets.estimators.CONTACT_TYPES`): none without contact, line where
-    the simulator gives a contact line, else point for a sphere and patch for the rest (a
-    box face), as :func:`tacdex.perception.evaluation.true_contact_type` counts them."""
-    codes = np.full(truth["slip_state"].shape, CONTACT_TYPES.index("patch"), np.int64)
-    codes[truth["object_kind"] == OBJECT_KINDS.index("sphere")] = CONTACT_TYPES.index("point")
-    codes[np.all(np.isfinite(truth["contact_line"]), axis=1)] = CONTACT_TYPES.index("line")
-    codes[truth["slip_state"] == SlipState.NONE] = CONTACT_TYPES.index("none")
+    (:data:`~tacdex.datasets.estimators.CONTACT_TYPES`), by
+    :func:`tacdex.perception.scoring.contact_types` (``tacdex eval``'s rule): none without
+    contact, line where the simulator gives a contact line, else point for a sphere and
+    patch for the rest (a box face)."""
+    names = scoring.contact_types(
+        truth["slip_state"] != SlipState.NONE,
+        np.all(np.isfinite(truth["contact_line"]), axis=1),
+        truth["object_kind"] == OBJECT_KINDS.index("sphere"),
+    )
+    codes = np.zeros(names.shape, np.int64)
+    for code, name in enumerate(CONTACT_TYPES):
+        codes[names == name] = code
     return codes
 
 

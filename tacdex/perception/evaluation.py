@@ -26,36 +26,21 @@ from tacdex.perception.contact import CONTACT_TYPES
 from tacdex.perception.estimator import Estimator, OpenCVEstimator
 from tacdex.perception.families import slip_network_used
 from tacdex.perception.scenarios import render_case, render_clear, sample_cases
+from tacdex.perception.scoring import contact_types, line_errors
 from tacdex.sim.frame import SlipState, TactileFrame
 
 #: no-contact frames rendered per episode (the object held clear of the gel)
 CLEAR_FRAMES = 4
 
 
-def line_errors(
-    est_angle: float, est_offset: float, gt_angle: float, gt_offset: float
-) -> tuple[float, float]:
-    """Angle error (rad, modulo pi) and offset error (m) of a line estimate.
-
-    Lines are undirected: angles compare modulo pi, and when the two angles sit on
-    opposite sides of the +-pi/2 wrap the normal flips, so the offset's sign does too.
-    """
-    d = est_angle - gt_angle
-    wrapped = (d + math.pi / 2) % math.pi - math.pi / 2
-    flip = abs(d - wrapped) > math.pi / 2
-    off = -est_offset if flip else est_offset
-    return abs(wrapped), abs(off - gt_offset)
-
-
 def true_contact_type(frame: TactileFrame, tip: bool) -> str:
-    """The frame's true contact type (one of ``CONTACT_TYPES``): ``none`` without contact,
-    ``line`` where the simulator gives a contact line (a box edge, a cylinder's side), else
-    ``point`` for a curved tip (``tip``: the object is a sphere) and ``patch`` for a face."""
-    if frame.contact_mask is None or not frame.contact_mask.any():
-        return "none"
-    if np.all(np.isfinite(frame.contact_line)):
-        return "line"
-    return "point" if tip else "patch"
+    """The frame's true contact type (one of ``CONTACT_TYPES``), by
+    :func:`tacdex.perception.scoring.contact_types`: ``none`` without contact, ``line``
+    where the simulator gives a contact line, else ``point`` for a curved tip (``tip``: the
+    object is a sphere) and ``patch`` for a face."""
+    in_contact = frame.contact_mask is not None and bool(frame.contact_mask.any())
+    has_line = bool(np.all(np.isfinite(frame.contact_line)))
+    return str(contact_types(in_contact, has_line, tip))
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
