@@ -50,7 +50,16 @@ from tacdex.control.loop_parts import (
     touching,
     tz,
 )
-from tacdex.control.placements import PlanarPose, down_face
+from tacdex.control.placements import down_face
+from tacdex.control.replanning import (
+    PROBE_CONFIG,
+    PROBED,
+    PUSH_REPLAN_FRAMES,
+    probe_task,
+    replanned_pivot,
+    replanned_push,
+    repushed,
+)
 from tacdex.control.tactile_loop import FEEDBACK_MODES, TactileSensing
 from tacdex.control.tasks import Task
 from tacdex.control.timeline import Timeline, contact_span, slice_plan, view_shifts
@@ -73,25 +82,6 @@ RETOUCH_BACKOFF_M = 0.002
 RETOUCH_MIN_M = 0.002
 #: Frames the palm waits backed off before it moves sideways (it must clear the box first).
 RETOUCH_WAIT_FRAMES = 3
-#: Primitives that first locate the box by a probing touch: a grasp's palms see only the
-#: upper edge of the side faces, which leaves the box's yaw and its position along the faces
-#: unobserved (a yawed face also touches a flat palm along one side only, so the squeeze
-#: holds with a fraction of the planned force); a pusher's view shows no box edge at all,
-#: and a pusher cannot correct the box sideways, so a push is re-planned from the probe; a
-#: pivot is re-planned from the probe once its palms touch (:func:`replanned_pivot`): it
-#: turns the box found about its own edge and slides and turns that edge onto the goal.
-PROBED = ("grasp", "push", "pivot")
-#: The probing touch: a short press, no object-state correction (the box must not move).
-PROBE_CONFIG = {"localise": False, "correction_gain": 1e-3, "release_s": 0.1, "settle_s": 0.05}
-#: Object-state control of a push: every this many sensor frames the push is re-planned
-#: from the estimated box pose (MPC-style), while the box is further than
-#: ``PUSH_REPLAN_STOP_M`` from the goal and the new path is at most ``PUSH_REPLAN_SLACK``
-#: (factor, m) times the straight way left (a Dubins path that loops back is refused). A
-#: pusher cannot drag the box sideways, so the rigid palm correction of the other primitives
-#: would only turn the palm off the face.
-PUSH_REPLAN_FRAMES = 9
-PUSH_REPLAN_STOP_M = 0.015
-PUSH_REPLAN_SLACK = (1.5, 0.02)
 #: Primitives that go on when their palms see no contact for ``max_lost_frames``: a face
 #: pressed over the whole gel shows no edge and no shading gradient, so the estimators see
 #: no contact (a pusher's palm throughout; a pivot's palms once the box's faces cover
@@ -206,122 +196,6 @@ class ExecutionResult:
         }
 
 
-def probe_task(task: Task) -> Task:
-    """A probing touch before ``task``: palm 0 presses the box's top face at a corner.
-
-    A pull without motion (start = goal = the task's start): the guarded approach measures
-    the box's height (its scale), the re-touch brings a corner into the camera's view, the
-    press lets the object belief fit both corner edges: the box's full planar pose.
-    """
-    from tacdex.control.primitives import pull_plan
-
-    start = task.start
-    return Task("pull", task.box, start, start, pull_plan(task.box, start, start))
-
-
-def located_start(X_WO: np.ndarray, face: int) -> PlanarPose:
-    """The planar pose on ``face`` of a box found at ``X_WO`` (4 x 4): its centre's (x, y)
-    and its yaw (an estimate need not be exactly level, unlike
-    :meth:`PlanarPose.from_rotation`)."""
-    from tacdex.control.placements import face_rotation
-
-    m = X_WO[:3, :3] @ face_rotation(face).T
-    return PlanarPose(float(X_WO[0, 3]), float(X_WO[1, 3]), math.atan2(m[1, 0], m[0, 0]), face)
-
-
-def replanned_push(task: Task, X_WO: np.ndarray, size_m: tuple[float, ...]) -> Task:
-    """The push re-planned from the box found at ``X_WO`` (4 x 4) with extents ``size_m``."""
-    from tacdex.control.placements import Box
-    from tacdex.control.primitives import push_plan
-
-    box = Box(tuple(float(v) for v in size_m), task.box.mass_kg)
-    start = located_start(X_WO, task.start.face)
-    return Task("push", box, start, task.goal, push_plan(box, start, task.goal))
-
-
-def repushed(task: Task, X_WO: np.ndarray) -> Task | None:
-    """The push re-planned from the box estimated at ``X_WO`` (4 x 4) to the task's goal,
-    keeping the palm's place across the face (:func:`plan_palm_offset_m`), or None near the
-    goal, where the new path would loop (see ``PUSH_REPLAN_SLACK``) or where its turns need
-    a push line beyond the pad's reach from there (:func:`pad_reaches`)."""
-    from tacdex.control.primitives import push_path
-    from tacdex.control.primitives.push import (
-        face_extents,
-        pad_reaches,
-        plan_palm_offset_m,
-        push_plan_along,
-    )
-
-    start = located_start(X_WO, task.start.face)
-    goal = task.goal
-    way = math.hypot(goal.x_m - start.x_m, goal.y_m - start.y_m)
-    if way < PUSH_REPLAN_STOP_M:
-        return None
-    offset = plan_palm_offset_m(task.plan)
-    way_path = push_path((start.x_m, start.y_m, start.yaw_rad), (goal.x_m, goal.y_m, goal.yaw_rad))
-    if not pad_reaches(way_path, face_extents(task.box, start.face), offset):
-        return None  # turns tighter than the palm, where it sits, can push the box round
-    plan = push_plan_along(task.box, start.face, way_path, palm_offset_m=offset)
-    path = plan.object.positions_m
-    length = float(np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1).sum())
-    factor, extra = PUSH_REPLAN_SLACK
-    if length > factor * way + extra:
-        return None
-    return Task("push", task.box, start, goal, plan)
-
-
-def replanned_pivot(
-    task: Task,
-    surface: list[float],
-    X_palms: list[np.ndarray],
-    located: tuple[np.ndarray, tuple[float, ...]] | None = None,
-) -> Task:
-    """The pivot re-planned for the box the palms touched, landing on the goal.
-
-    ``surface[j]`` is how far past its planned surface palm ``j`` found the box (m) and
-    ``X_palms[j]`` its pose there (4 x 4). The box is where the probing touch ``located``
-    it (pose X_WO and size) when given; otherwise the top palm's touch gives its scale
-    (:func:`touch_scale`) and the rear palm's its position along the tipping direction.
-    The box then turns about its own bottom edge, which slides and turns on the table so
-    that the box lands on the goal (a box of another size or pose lands elsewhere), and
-    the palms ride it rigidly from where they touch it.
-    """
-    from tacdex.control.placements import Box
-    from tacdex.control.primitives.pivot import PIVOT_DIRECTIONS, pivot_direction, pivot_plan
-    from tacdex.control.primitives.trajectory import PoseTrajectory, PrimitivePlan
-
-    box0, start0 = task.box, task.start
-    objs = task.plan.object.matrices()
-    moved = objs[-1, :2, 3] - objs[0, :2, 3]
-    direction = max(PIVOT_DIRECTIONS, key=lambda k: float(pivot_direction(start0, k)[:2] @ moved))
-    if located is not None:
-        X_WO, size = located
-        box = Box(tuple(float(v) for v in size), box0.mass_kg)
-        start = located_start(X_WO, start0.face)
-    else:
-        d = pivot_direction(start0, direction)
-        scale = touch_scale(task, surface)
-        box = Box(tuple(v * scale for v in box0.size_m), box0.mass_kg)
-        depth0 = float(np.abs(start0.rotation().T @ d) @ np.asarray(box0.size_m))
-        rear = start0.position(box0) + (surface[0] - 0.5 * depth0) * d
-        centre = rear + 0.5 * scale * depth0 * d
-        start = PlanarPose(float(centre[0]), float(centre[1]), start0.yaw_rad, start0.face)
-    plan = pivot_plan(box, start, direction, goal=task.goal)
-    objs = plan.object.matrices()
-    inv0 = invert(objs[0])
-    palms = []
-    for X_palm in X_palms:
-        M = objs @ (inv0 @ X_palm)
-        palms.append(PoseTrajectory.from_matrices(M[:, :3, 3], M[:, :3, :3]))
-    return Task(
-        "pivot",
-        box,
-        start,
-        task.goal,
-        PrimitivePlan("pivot", plan.object, tuple(palms), plan.phase, plan.full_press),
-    )
-
-
 def palm_target(
     E: np.ndarray, tl: Timeline, j: int, s: float, shift: np.ndarray, z: float
 ) -> np.ndarray:
@@ -371,314 +245,387 @@ def _execute(
     world, task: Task, config: ExecutionConfig, hook: Hook | None = None
 ) -> ExecutionResult:
     """:func:`execute` without the thread limit (already in place)."""
-    from tacdex.sim.palm import SimPalm
+    return _Execution(world, task, config, hook).run()
 
-    wcfg = world.config
-    wall0 = time.perf_counter()
-    counts: Counter[str] = Counter()
-    probe = None
-    located = None  # (X_WO, size_m) of the box found before the primitive starts
-    if config.localise and task.primitive in PROBED and config.feedback != "none":
-        if config.feedback == "oracle":
-            located = (world.box_pose(), tuple(wcfg.box_size_m))
-        else:
-            probe = _execute(world, probe_task(task), replace(config, **PROBE_CONFIG), hook)
-            counts.update({f"probe_{k_}": v for k_, v in probe.counts.items()})
-            if probe.estimate is not None and not probe.aborted:
-                located = (probe.estimate, probe.size_m)
-        if located is not None and task.primitive == "push":
-            task = replanned_push(task, *located)  # a pusher cannot drag the box sideways
-    plan = task.plan
-    n = len(plan.palms)
-    palms = [SimPalm(world, j) for j in range(n)]
-    span = contact_span(plan)
-    tl = Timeline(slice_plan(plan, span), config.speed_m_s, config.turn_rate_rad_s)
-    shifts = [tz(x, y, 0.0) for x, y in view_shifts(plan, task.box)]
-    k = wcfg.face_stiffness_n_per_m
-    force_plan = PLANNED_FORCE_N[task.primitive]
-    press = [force_plan / k] * n
-    # never press deeper than half the gel: an edge contact is stiffer per point than a face
-    max_press = 0.5e-3 * wcfg.sensor.gel_thickness_mm
-    sensing = TactileSensing(
-        config.feedback, task.box.size_m, wcfg.sensor.footprint_m, n, k, belief_config(wcfg)
-    )
-    clock = StageClock()
-    sensing.clock = clock.s
-    setup = controller_setup(task, wcfg)
-    ctrl = ContactStateController(setup) if setup is not None else None
-    planar = task.primitive != "grasp"
-    E = np.eye(4)
-    if located is not None and task.primitive != "push":
-        # the palms go where the touch found the box (its planar pose)
-        X_plan0 = Timeline(slice_plan(plan, span), 1.0, 1.0).object(0.0)
-        E = correction(X_plan0, located[0], 1.0, planar=True)
-    dt = 1.0 / wcfg.sensor_hz  # sensor period (s)
-    dt_ctrl = world.dt_s  # control tick = physics step (s)
-    back = config.standoff_m + 0.004
-    surface = [-back] * n  # palm offset along its normal where contact was found (m)
-    # a pushed box slides away from a searching palm: push approaches open loop (on the
-    # box the probe found)
-    guarded = config.feedback != "none" and task.primitive != "push"
-    found = [not guarded] * n
-    # a palm that backed off to re-touch must first be seen out of contact: frames of the
-    # old touch (the palm still leaving, or lagging its command) do not find the surface
-    clear = [True] * n
-    streak = [0] * n
-    v_app = config.standoff_m / config.approach_s
-    # the palms start where their approach starts: the probe's correction E included (a
-    # palm teleported to the nominal plan swept onto its corrected start in the first
-    # frames, and brushing the box on the way read as the touch)
-    for j in range(n):
-        world.teleport_palm(j, palm_target(E, tl, j, 0.0, shifts[j], -back))
-    state, t_state = "approach", 0.0
-    retouch = task.primitive == "pull" and guarded  # one re-touch at most
-    pending: tuple[int, np.ndarray] | None = None  # (frame to move at, new view shift)
-    slipping = [False] * n
-    slip_events = lost_run = ticks = frames_n = 0
-    aborted = dropped = stopped = False
-    est_err = (math.nan, math.nan)
-    max_ticks = int(MAX_TICKS * dt / dt_ctrl)
-    X_last = size_last = None
-    probed = probe.frames if probe is not None else 0  # frames the probe used already
-    if config.max_frames and probed >= config.max_frames:  # the preview ended in the probe
-        counts["stopped_early"] += 1
-        stopped, state = True, "done"
-    s = 0.0
-    replanned_at = 0  # the sensor frame of the last push re-plan
-    cmd_status = state
-    while state != "done":
-        t = ticks * dt_ctrl  # time since the start of the execution (s)
-        if t >= frames_n * dt - 1e-9:  # a sensor frame is due
-            frames_n += 1
-            tf = frames_n * dt  # the phase clock advances in sensor periods
-            c0 = time.perf_counter()
-            frames = [safe_read(p, counts) for p in palms]
-            clock.s["render"] += time.perf_counter() - c0
-            X_WS = [p.pose() for p in palms]
-            X_plan = tl.object(s)
-            # least press depth per palm this frame (m): the gel's limit where the plan asks
-            floor = [max_press if full else 0.0 for full in tl.full_press_at(s)]
-            holding = state in ("press", "execute")
-            if holding and sensing.belief.X_SO[0] is None:
-                size = task.box.size_m
-                if probe is not None and probe.size_m is not None:
-                    size = probe.size_m  # measured by the probing touch
-                    sensing.set_size(size)
-                elif config.feedback == "tactile":  # box scale from where the palms touched
-                    size = tuple(v * touch_scale(task, surface) for v in size)
-                    sensing.set_size(size)
-                for j in range(n):  # prior at first contact: the box is where the plan says
-                    prior = invert(X_WS[j]) @ E @ X_plan
-                    sensing.init_belief(j, face_prior(prior, size))
-            ests = [
-                sensing.estimate(j, frames[j], press[j] if holding else 0.0, holding)
-                for j in range(n)
-            ]
-            truth = world.box_pose()
-            X_est = sensing.object_pose(X_WS, truth, E @ X_plan)
-            if holding and config.feedback == "tactile" and sensing.belief.X_SO[0] is not None:
-                X_last, size_last = X_est, sensing.size_m
-            cmd_status = state
-            if state == "approach":
-                for j in range(n):
-                    touched = touching(ests[j], frames[j], config.feedback)
-                    clear[j] = clear[j] or not touched
-                    counted = touched and clear[j] and pending is None
-                    streak[j] = streak[j] + 1 if counted else 0
-                    if not found[j] and streak[j] >= TOUCH_FRAMES:
-                        found[j] = True
-                    elif not found[j] and not touched and pending is None:
-                        surface[j] += v_app * dt  # a palm that feels contact waits
-                        if surface[j] > SEARCH_M:
-                            aborted = True
-                            counts["abort_no_contact"] += 1
-                    elif not found[j] and not clear[j] and pending is None:
-                        # in contact before its gel was ever seen clear (a box taller than
-                        # planned, met at the stand-off): a touch only counts after a clear
-                        # frame, so back off until the gel clears, then approach again
-                        surface[j] -= v_app * dt
-                        counts["approach_backoff_frames"] += 1
-                        if surface[j] < -SEARCH_M:
-                            aborted = True
-                            counts["abort_no_clear"] += 1
-                if pending is not None and frames_n >= pending[0]:
-                    shifts[0], pending = pending[1], None  # backed off: move sideways now
-                if not guarded:
-                    surface = [min(v + v_app * dt, 0.0) for v in surface]
-                    found = [True] * n
-                    if surface[0] >= 0.0:
-                        state, t_state = "press", tf
-                elif all(found) and retouch:
-                    # the touch measured the box's size: if its corner is not where the
-                    # camera should see it, back off, move there and touch again
-                    retouch = False
-                    shift = pull_view_shift(task, touch_scale(task, surface))
-                    if np.linalg.norm(shift[:2, 3] - shifts[0][:2, 3]) > RETOUCH_MIN_M:
-                        counts["retouch"] += 1
-                        surface[0] -= RETOUCH_BACKOFF_M
-                        found[0], streak[0], clear[0] = False, 0, False
-                        pending = (frames_n + RETOUCH_WAIT_FRAMES, shift)
-                    else:
-                        state, t_state = "press", tf
-                elif all(found) and pending is None:
-                    if task.primitive == "pivot" and config.replan_pivot:
-                        # turn the box that was touched, about its own edge, onto the goal
-                        X_now = [
-                            palm_target(E, tl, j, 0.0, shifts[j], surface[j]) for j in range(n)
-                        ]
-                        task = replanned_pivot(task, surface, X_now, located)
-                        tl = Timeline(
-                            slice_plan(task.plan, contact_span(task.plan)),
-                            config.speed_m_s,
-                            config.turn_rate_rad_s,
-                        )
-                        shifts, surface, E = [np.eye(4)] * n, [0.0] * n, np.eye(4)
-                        counts["replan"] += 1
-                    state, t_state = "press", tf
-                if aborted:
-                    state, t_state = "release", tf
-            elif state == "press" and tf - t_state >= config.press_s:
-                state, t_state = "execute", tf
-            elif state == "execute":
-                s = min(t - t_state, tl.duration_s)
-                est_err = pose_error(X_est, truth, planar=False)
-                if config.feedback != "none":
-                    for j, e in enumerate(ests):
-                        if e.slipping and not slipping[j]:
-                            slip_events += 1
-                        slipping[j] = e.slipping
-                    if ctrl is not None:
-                        c0 = time.perf_counter()
-                        planned = [
-                            sensing.planned(invert(X_WS[j]) @ E @ X_plan, force_plan)
-                            for j in range(n)
-                        ]
-                        cmd = ctrl.step(balanced(task, ests), planned, tf)
-                        cmd_status = cmd.status
-                        if cmd.status == "ok":
-                            for j in range(n):
-                                press[j] = float(
-                                    np.clip(
-                                        press[j] + cmd.delta_normal_n[j] / k,
-                                        0.0,
-                                        min(setup.limits.normal_force_max_n / k, max_press),
-                                    )
-                                )
-                        clock.s["qp"] += time.perf_counter() - c0
-                    # a frame that failed to render is no evidence of lost contact: hold only
-                    seen = all(f is not None for f in frames)
-                    if any(e.in_contact for e in ests):
-                        lost_run = 0
-                    elif seen:
-                        lost_run += 1
-                    if lost_run > config.max_lost_frames and task.primitive not in UNSEEN_FACES:
-                        aborted = True
-                        counts["abort_lost_contact"] += 1
-                    usable = any(e.valid for e in ests) or config.feedback == "oracle"
-                    if not usable:  # hold: no correction from a frame that showed nothing
-                        counts["hold"] += 1
-                    elif task.primitive != "push":
-                        E = correction(X_est, X_plan, config.correction_gain, planar) @ E
-                    elif frames_n - replanned_at >= PUSH_REPLAN_FRAMES:
-                        new_task = repushed(task, X_est)
-                        replanned_at = frames_n
-                        if new_task is not None:
-                            task = new_task
-                            tl = Timeline(task.plan, config.speed_m_s, config.turn_rate_rad_s)
-                            t_state, s = t, 0.0
-                            counts["replan"] += 1
-                if task.primitive == "grasp" and truth[2, 3] < X_plan[2, 3] - 0.015:
-                    dropped = True
-                if t - t_state >= tl.duration_s or aborted:
-                    state, t_state = "release", tf
-            elif state == "release" and tf - t_state >= config.release_s:
-                state, t_state = "settle", tf
-            elif state == "settle" and tf - t_state >= config.settle_s:
-                state = "done"
-            if hook is not None:
-                hook(
-                    {
-                        "t_s": world.t_s,
-                        "frames": frames,
-                        "estimates": ests,
-                        "X_WS": X_WS,
-                        "truth": truth,
-                        "X_est": X_est,
-                        "X_plan": X_plan,
-                        "press_m": list(press),
-                        "status": cmd_status,
-                        "perception": sensing.last_perception,
-                        "size_m": world.config.box_size_m,
-                        "state": state,
-                        # truth, for tracing: palm-box contact points (see palm_contacts)
-                        "palm_contacts_W": [world.palm_contacts(j) for j in range(n)],
-                    }
-                )
-        # every control tick: the plan at this instant, the press, both palms commanded
-        if state == "execute":
-            s = min(max(t - t_state, 0.0), tl.duration_s)
+
+class _Execution:
+    """One execution's loop state: built before the first tick, then :meth:`run` ticks it.
+
+    Each control tick commands both palms (:meth:`_command`) and steps the physics once;
+    when a sensor frame is due, :meth:`_sensor_frame` reads and estimates both palms and
+    hands the frame to the current phase: :meth:`_approach` (the guarded move onto the
+    box), the timed press, :meth:`_track` (contact-state and object-state control while
+    the plan executes), the timed release and settle.
+    """
+
+    def __init__(
+        self, world, task: Task, config: ExecutionConfig, hook: Hook | None = None
+    ) -> None:
+        from tacdex.sim.palm import SimPalm
+
+        self.world, self.config, self.hook = world, config, hook
+        wcfg = world.config
+        self.wall0 = time.perf_counter()
+        self.counts: Counter[str] = Counter()
+        self.probe: ExecutionResult | None = None
+        located = None  # (X_WO, size_m) of the box found before the primitive starts
+        if config.localise and task.primitive in PROBED and config.feedback != "none":
+            if config.feedback == "oracle":
+                located = (world.box_pose(), tuple(wcfg.box_size_m))
+            else:
+                probe_config = replace(config, **PROBE_CONFIG)
+                self.probe = _execute(world, probe_task(task), probe_config, hook)
+                self.counts.update({f"probe_{k_}": v for k_, v in self.probe.counts.items()})
+                if self.probe.estimate is not None and not self.probe.aborted:
+                    located = (self.probe.estimate, self.probe.size_m)
+            if located is not None and task.primitive == "push":
+                task = replanned_push(task, *located)  # a pusher cannot drag the box sideways
+        self.located = located
+        self.task = task
+        plan = task.plan
+        self.n = n = len(plan.palms)
+        self.palms = [SimPalm(world, j) for j in range(n)]
+        span = contact_span(plan)
+        self.tl = Timeline(slice_plan(plan, span), config.speed_m_s, config.turn_rate_rad_s)
+        self.shifts = [tz(x, y, 0.0) for x, y in view_shifts(plan, task.box)]
+        self.k = k = wcfg.face_stiffness_n_per_m
+        self.force_plan = PLANNED_FORCE_N[task.primitive]
+        self.press = [self.force_plan / k] * n
+        # never press deeper than half the gel: an edge contact is stiffer per point than a face
+        self.max_press = 0.5e-3 * wcfg.sensor.gel_thickness_mm
+        self.sensing = TactileSensing(
+            config.feedback, task.box.size_m, wcfg.sensor.footprint_m, n, k, belief_config(wcfg)
+        )
+        self.clock = StageClock()
+        self.sensing.clock = self.clock.s
+        self.setup = controller_setup(task, wcfg)
+        self.ctrl = ContactStateController(self.setup) if self.setup is not None else None
+        self.planar = task.primitive != "grasp"
+        self.E = np.eye(4)
+        if located is not None and task.primitive != "push":
+            # the palms go where the touch found the box (its planar pose)
+            X_plan0 = Timeline(slice_plan(plan, span), 1.0, 1.0).object(0.0)
+            self.E = correction(X_plan0, located[0], 1.0, planar=True)
+        self.dt = 1.0 / wcfg.sensor_hz  # sensor period (s)
+        self.dt_ctrl = world.dt_s  # control tick = physics step (s)
+        self.back = config.standoff_m + 0.004
+        # palm offset along its normal where contact was found (m)
+        self.surface = [-self.back] * n
+        # a pushed box slides away from a searching palm: push approaches open loop (on the
+        # box the probe found)
+        self.guarded = config.feedback != "none" and task.primitive != "push"
+        self.found = [not self.guarded] * n
+        # a palm that backed off to re-touch must first be seen out of contact: frames of the
+        # old touch (the palm still leaving, or lagging its command) do not find the surface
+        self.clear = [True] * n
+        self.streak = [0] * n
+        self.v_app = config.standoff_m / config.approach_s
+        # the palms start where their approach starts: the probe's correction E included (a
+        # palm teleported to the nominal plan swept onto its corrected start in the first
+        # frames, and brushing the box on the way read as the touch)
         for j in range(n):
-            z = surface[j]
-            if state == "press":
-                z += press[j] * min(max(t - t_state, 0.0) / config.press_s, 1.0)
-            elif state == "execute":
-                z += max(press[j], floor[j])
-            elif state in ("release", "settle"):
-                u = min(max(t - t_state, 0.0) / config.release_s, 1.0)
-                u = u if state == "release" else 1.0
-                z += press[j] * (1 - u) - back * u
-            palms[j].command(palm_target(E, tl, j, s, shifts[j], z))
+            world.teleport_palm(j, palm_target(self.E, self.tl, j, 0.0, self.shifts[j], -self.back))
+        self.state, self.t_state = "approach", 0.0
+        self.retouch = task.primitive == "pull" and self.guarded  # one re-touch at most
+        # (frame to move at, new view shift) of a re-touch under way
+        self.pending: tuple[int, np.ndarray] | None = None
+        self.slipping = [False] * n
+        self.slip_events = self.lost_run = self.ticks = self.frames_n = 0
+        self.aborted = self.dropped = self.stopped = False
+        self.est_err = (math.nan, math.nan)
+        self.max_ticks = int(MAX_TICKS * self.dt / self.dt_ctrl)
+        self.X_last: np.ndarray | None = None
+        self.size_last: tuple[float, ...] | None = None
+        # frames the probe used already
+        self.probed = self.probe.frames if self.probe is not None else 0
+        if config.max_frames and self.probed >= config.max_frames:  # the preview ended there
+            self.counts["stopped_early"] += 1
+            self.stopped, self.state = True, "done"
+        self.s = 0.0  # time along the plan (s)
+        self.replanned_at = 0  # the sensor frame of the last push re-plan
+        self.floor = [0.0] * n  # least press depth per palm (m), set every sensor frame
+
+    def run(self) -> ExecutionResult:
+        """Tick until the settle phase ends (or an abort, the tick cap, ``max_frames``)."""
+        config = self.config
+        while self.state != "done":
+            t = self.ticks * self.dt_ctrl  # time since the start of the execution (s)
+            if t >= self.frames_n * self.dt - 1e-9:  # a sensor frame is due
+                self._sensor_frame(t)
+            self._command(t)
+            c0 = time.perf_counter()
+            self.world.step(1)
+            self.clock.s["physics"] += time.perf_counter() - c0
+            self.ticks += 1
+            if self.ticks > self.max_ticks:
+                self.counts["abort_timeout"] += 1
+                self.aborted = True
+                break
+            if (
+                config.max_frames
+                and self.frames_n + self.probed >= config.max_frames
+                and self.state != "done"
+            ):
+                self.counts["stopped_early"] += 1
+                self.stopped = True
+                break
+        return self._result()
+
+    def _sensor_frame(self, t: float) -> None:
+        """Read and estimate both palms, advance the phase on what they show, record."""
+        n, config, sensing, task = self.n, self.config, self.sensing, self.task
+        self.frames_n += 1
+        tf = self.frames_n * self.dt  # the phase clock advances in sensor periods
         c0 = time.perf_counter()
-        world.step(1)
-        clock.s["physics"] += time.perf_counter() - c0
-        ticks += 1
-        if ticks > max_ticks:
-            counts["abort_timeout"] += 1
-            aborted = True
-            break
-        if config.max_frames and frames_n + probed >= config.max_frames and state != "done":
-            counts["stopped_early"] += 1
-            stopped = True
-            break
-    wall = time.perf_counter() - wall0
-    final = world.box_pose()
-    goal = task.goal.matrix(task.box)
-    pos_err, rot_err = pose_error(final, goal, planar=True)
-    if down_face(final[:3, :3]) != task.goal.face:
-        dropped = True
-    counts.update(sensing.counts)
-    if ctrl is not None:
-        counts.update({f"qp_{k_}": v for k_, v in ctrl.counts.items()})
-    success = (
-        pos_err <= 0.003 and rot_err <= math.radians(2.0) and not (dropped or aborted or stopped)
-    )
-    out = ExecutionResult(
-        success,
-        pos_err,
-        rot_err,
-        est_err[0],
-        est_err[1],
-        slip_events,
-        ticks / max(wall, 1e-9),
-        dropped,
-        aborted,
-        ticks,
-        ticks * dt_ctrl,
-        wall,
-        dict(counts),
-        list(ctrl.events) if ctrl is not None else [],
-        frames_n,
-        clock.fractions(wall),
-        X_last,
-        size_last,
-    )
-    if probe is not None:  # the probing touch is part of this execution's loop
-        for k_, v in probe.time_fraction.items():
-            if k_ in clock.s:
-                clock.s[k_] += v * probe.wall_s
-        out.ticks += probe.ticks
-        out.frames += probe.frames
-        out.sim_time_s += probe.sim_time_s
-        out.loop_hz = out.ticks / max(wall, 1e-9)
-        out.time_fraction = clock.fractions(wall)
-    return out
+        frames = [safe_read(p, self.counts) for p in self.palms]
+        self.clock.s["render"] += time.perf_counter() - c0
+        X_WS = [p.pose() for p in self.palms]
+        X_plan = self.tl.object(self.s)
+        # least press depth per palm this frame (m): the gel's limit where the plan asks
+        self.floor = [self.max_press if full else 0.0 for full in self.tl.full_press_at(self.s)]
+        holding = self.state in ("press", "execute")
+        if holding and sensing.belief.X_SO[0] is None:
+            size = task.box.size_m
+            if self.probe is not None and self.probe.size_m is not None:
+                size = self.probe.size_m  # measured by the probing touch
+                sensing.set_size(size)
+            elif config.feedback == "tactile":  # box scale from where the palms touched
+                size = tuple(v * touch_scale(task, self.surface) for v in size)
+                sensing.set_size(size)
+            for j in range(n):  # prior at first contact: the box is where the plan says
+                prior = invert(X_WS[j]) @ self.E @ X_plan
+                sensing.init_belief(j, face_prior(prior, size))
+        ests = [
+            sensing.estimate(j, frames[j], self.press[j] if holding else 0.0, holding)
+            for j in range(n)
+        ]
+        truth = self.world.box_pose()
+        X_est = sensing.object_pose(X_WS, truth, self.E @ X_plan)
+        if holding and config.feedback == "tactile" and sensing.belief.X_SO[0] is not None:
+            self.X_last, self.size_last = X_est, sensing.size_m
+        status = self.state
+        if self.state == "approach":
+            self._approach(frames, ests, tf)
+        elif self.state == "press" and tf - self.t_state >= config.press_s:
+            self.state, self.t_state = "execute", tf
+        elif self.state == "execute":
+            status = self._track(t, tf, frames, ests, X_WS, X_plan, X_est, truth)
+        elif self.state == "release" and tf - self.t_state >= config.release_s:
+            self.state, self.t_state = "settle", tf
+        elif self.state == "settle" and tf - self.t_state >= config.settle_s:
+            self.state = "done"
+        if self.hook is not None:
+            self.hook(
+                {
+                    "t_s": self.world.t_s,
+                    "frames": frames,
+                    "estimates": ests,
+                    "X_WS": X_WS,
+                    "truth": truth,
+                    "X_est": X_est,
+                    "X_plan": X_plan,
+                    "press_m": list(self.press),
+                    "status": status,
+                    "perception": sensing.last_perception,
+                    "size_m": self.world.config.box_size_m,
+                    "state": self.state,
+                    # truth, for tracing: palm-box contact points (see palm_contacts)
+                    "palm_contacts_W": [self.world.palm_contacts(j) for j in range(self.n)],
+                }
+            )
+
+    def _approach(self, frames: list, ests: list, tf: float) -> None:
+        """The guarded approach: each palm moves on until it sees contact (re-touch, re-plan
+        of a pivot, aborts when nothing is found within ``SEARCH_M``)."""
+        n, config, task = self.n, self.config, self.task
+        found, clear, streak, surface = self.found, self.clear, self.streak, self.surface
+        dt = self.dt
+        for j in range(n):
+            touched = touching(ests[j], frames[j], config.feedback)
+            clear[j] = clear[j] or not touched
+            counted = touched and clear[j] and self.pending is None
+            streak[j] = streak[j] + 1 if counted else 0
+            if not found[j] and streak[j] >= TOUCH_FRAMES:
+                found[j] = True
+            elif not found[j] and not touched and self.pending is None:
+                surface[j] += self.v_app * dt  # a palm that feels contact waits
+                if surface[j] > SEARCH_M:
+                    self.aborted = True
+                    self.counts["abort_no_contact"] += 1
+            elif not found[j] and not clear[j] and self.pending is None:
+                # in contact before its gel was ever seen clear (a box taller than
+                # planned, met at the stand-off): a touch only counts after a clear
+                # frame, so back off until the gel clears, then approach again
+                surface[j] -= self.v_app * dt
+                self.counts["approach_backoff_frames"] += 1
+                if surface[j] < -SEARCH_M:
+                    self.aborted = True
+                    self.counts["abort_no_clear"] += 1
+        if self.pending is not None and self.frames_n >= self.pending[0]:
+            self.shifts[0], self.pending = self.pending[1], None  # backed off: move sideways
+        if not self.guarded:
+            self.surface = [min(v + self.v_app * dt, 0.0) for v in surface]
+            self.found = [True] * n
+            if self.surface[0] >= 0.0:
+                self.state, self.t_state = "press", tf
+        elif all(found) and self.retouch:
+            # the touch measured the box's size: if its corner is not where the
+            # camera should see it, back off, move there and touch again
+            self.retouch = False
+            shift = pull_view_shift(task, touch_scale(task, surface))
+            if np.linalg.norm(shift[:2, 3] - self.shifts[0][:2, 3]) > RETOUCH_MIN_M:
+                self.counts["retouch"] += 1
+                surface[0] -= RETOUCH_BACKOFF_M
+                found[0], streak[0], clear[0] = False, 0, False
+                self.pending = (self.frames_n + RETOUCH_WAIT_FRAMES, shift)
+            else:
+                self.state, self.t_state = "press", tf
+        elif all(found) and self.pending is None:
+            if task.primitive == "pivot" and config.replan_pivot:
+                # turn the box that was touched, about its own edge, onto the goal
+                X_now = [
+                    palm_target(self.E, self.tl, j, 0.0, self.shifts[j], surface[j])
+                    for j in range(n)
+                ]
+                self.task = replanned_pivot(task, surface, X_now, self.located)
+                self.tl = Timeline(
+                    slice_plan(self.task.plan, contact_span(self.task.plan)),
+                    config.speed_m_s,
+                    config.turn_rate_rad_s,
+                )
+                self.shifts, self.surface, self.E = [np.eye(4)] * n, [0.0] * n, np.eye(4)
+                self.counts["replan"] += 1
+            self.state, self.t_state = "press", tf
+        if self.aborted:
+            self.state, self.t_state = "release", tf
+
+    def _track(
+        self,
+        t: float,
+        tf: float,
+        frames: list,
+        ests: list,
+        X_WS: list[np.ndarray],
+        X_plan: np.ndarray,
+        X_est: np.ndarray,
+        truth: np.ndarray,
+    ) -> str:
+        """One sensor frame while the plan executes: slip events, the contact-state
+        controller's press changes, lost contact, the object-state correction (a push's
+        re-plan), a dropped grasp. Returns the controller's status (the phase without one).
+        """
+        n, config, task, k = self.n, self.config, self.task, self.k
+        status = self.state
+        self.s = min(t - self.t_state, self.tl.duration_s)
+        self.est_err = pose_error(X_est, truth, planar=False)
+        if config.feedback != "none":
+            for j, e in enumerate(ests):
+                if e.slipping and not self.slipping[j]:
+                    self.slip_events += 1
+                self.slipping[j] = e.slipping
+            if self.ctrl is not None:
+                c0 = time.perf_counter()
+                planned = [
+                    self.sensing.planned(invert(X_WS[j]) @ self.E @ X_plan, self.force_plan)
+                    for j in range(n)
+                ]
+                cmd = self.ctrl.step(balanced(task, ests), planned, tf)
+                status = cmd.status
+                if cmd.status == "ok":
+                    limit = min(self.setup.limits.normal_force_max_n / k, self.max_press)
+                    for j in range(n):
+                        self.press[j] = float(
+                            np.clip(self.press[j] + cmd.delta_normal_n[j] / k, 0.0, limit)
+                        )
+                self.clock.s["qp"] += time.perf_counter() - c0
+            # a frame that failed to render is no evidence of lost contact: hold only
+            seen = all(f is not None for f in frames)
+            if any(e.in_contact for e in ests):
+                self.lost_run = 0
+            elif seen:
+                self.lost_run += 1
+            if self.lost_run > config.max_lost_frames and task.primitive not in UNSEEN_FACES:
+                self.aborted = True
+                self.counts["abort_lost_contact"] += 1
+            usable = any(e.valid for e in ests) or config.feedback == "oracle"
+            if not usable:  # hold: no correction from a frame that showed nothing
+                self.counts["hold"] += 1
+            elif task.primitive != "push":
+                self.E = correction(X_est, X_plan, config.correction_gain, self.planar) @ self.E
+            elif self.frames_n - self.replanned_at >= PUSH_REPLAN_FRAMES:
+                new_task = repushed(task, X_est)
+                self.replanned_at = self.frames_n
+                if new_task is not None:
+                    self.task = new_task
+                    self.tl = Timeline(new_task.plan, config.speed_m_s, config.turn_rate_rad_s)
+                    self.t_state, self.s = t, 0.0
+                    self.counts["replan"] += 1
+        if self.task.primitive == "grasp" and truth[2, 3] < X_plan[2, 3] - 0.015:
+            self.dropped = True
+        if t - self.t_state >= self.tl.duration_s or self.aborted:
+            self.state, self.t_state = "release", tf
+        return status
+
+    def _command(self, t: float) -> None:
+        """Every control tick: the plan at this instant, the press, both palms commanded."""
+        config, state = self.config, self.state
+        if state == "execute":
+            self.s = min(max(t - self.t_state, 0.0), self.tl.duration_s)
+        for j in range(self.n):
+            z = self.surface[j]
+            if state == "press":
+                z += self.press[j] * min(max(t - self.t_state, 0.0) / config.press_s, 1.0)
+            elif state == "execute":
+                z += max(self.press[j], self.floor[j])
+            elif state in ("release", "settle"):
+                u = min(max(t - self.t_state, 0.0) / config.release_s, 1.0)
+                u = u if state == "release" else 1.0
+                z += self.press[j] * (1 - u) - self.back * u
+            self.palms[j].command(palm_target(self.E, self.tl, j, self.s, self.shifts[j], z))
+
+    def _result(self) -> ExecutionResult:
+        """The outcome: final errors against the goal, counts, rates (the probe's included)."""
+        wall = time.perf_counter() - self.wall0
+        task, counts, probe = self.task, self.counts, self.probe
+        final = self.world.box_pose()
+        goal = task.goal.matrix(task.box)
+        pos_err, rot_err = pose_error(final, goal, planar=True)
+        dropped = self.dropped or down_face(final[:3, :3]) != task.goal.face
+        counts.update(self.sensing.counts)
+        if self.ctrl is not None:
+            counts.update({f"qp_{k_}": v for k_, v in self.ctrl.counts.items()})
+        success = (
+            pos_err <= 0.003
+            and rot_err <= math.radians(2.0)
+            and not (dropped or self.aborted or self.stopped)
+        )
+        out = ExecutionResult(
+            success,
+            pos_err,
+            rot_err,
+            self.est_err[0],
+            self.est_err[1],
+            self.slip_events,
+            self.ticks / max(wall, 1e-9),
+            dropped,
+            self.aborted,
+            self.ticks,
+            self.ticks * self.dt_ctrl,
+            wall,
+            dict(counts),
+            list(self.ctrl.events) if self.ctrl is not None else [],
+            self.frames_n,
+            self.clock.fractions(wall),
+            self.X_last,
+            self.size_last,
+        )
+        if probe is not None:  # the probing touch is part of this execution's loop
+            for k_, v in probe.time_fraction.items():
+                if k_ in self.clock.s:
+                    self.clock.s[k_] += v * probe.wall_s
+            out.ticks += probe.ticks
+            out.frames += probe.frames
+            out.sim_time_s += probe.sim_time_s
+            out.loop_hz = out.ticks / max(wall, 1e-9)
+            out.time_fraction = self.clock.fractions(wall)
+        return out

@@ -106,7 +106,7 @@ def test_pull_on_the_nominal_box_needs_no_retouch():
 def test_probing_touch_locates_a_shifted_yawed_box():
     from dataclasses import replace
 
-    from tacdex.control.execution import PROBE_CONFIG, probe_task
+    from tacdex.control.replanning import PROBE_CONFIG, probe_task
 
     task = default_task("grasp")
     # the box is 3 mm / -2 mm off and 4 deg yawed from where the grasp believes it to be
@@ -126,7 +126,7 @@ def test_probing_touch_locates_a_shifted_yawed_box():
 
 
 def test_push_is_replanned_from_the_box_found_by_touch():
-    from tacdex.control.execution import replanned_push
+    from tacdex.control.replanning import replanned_push
 
     task = default_task("push")
     found = PlanarPose(0.004, -0.003, math.radians(-3.0), 0)
@@ -143,7 +143,7 @@ def test_push_is_replanned_from_the_box_found_by_touch():
 
 
 def test_a_push_is_replanned_from_the_estimate_unless_near_the_goal_or_looping():
-    from tacdex.control.execution import PUSH_REPLAN_STOP_M, repushed
+    from tacdex.control.replanning import PUSH_REPLAN_STOP_M, repushed
 
     task = default_task("push")
     box, goal = task.box, task.goal
@@ -167,7 +167,8 @@ def test_a_push_is_replanned_from_the_estimate_unless_near_the_goal_or_looping()
 
 
 def test_pivot_is_replanned_for_the_box_touched_and_lands_on_the_goal():
-    from tacdex.control.execution import replanned_pivot, touch_scale
+    from tacdex.control.loop_parts import touch_scale
+    from tacdex.control.replanning import replanned_pivot
 
     task = default_task("pivot")
     plan0 = task.plan
