@@ -48,7 +48,11 @@ class RefineConfig:
     """Refinement settings.
 
     Attributes:
-        min_band_mm, max_band_mm: limits of the band's half-width (mm).
+        min_band_mm, max_band_mm: limits of the band's half-width (mm). The band must hold
+            the whole contact: a cylinder's side pressed 1 mm is 7-10 mm wide, and a band
+            that cuts it (the cap was 4 mm) leaves one flank's shading to the fit, which
+            then turns or shifts off the line (6 mm chosen on development seeds 2000-2005,
+            twenty-fourth session; ``docs/perception.md``).
         margin_mm: strip rows beyond the band on each side (noise statistics), and strip
             columns beyond the CNN line's ends (mm).
         relative: threshold inside the band as a fraction of its robust peak signal.
@@ -74,7 +78,7 @@ class RefineConfig:
     """
 
     min_band_mm: float = 1.0
-    max_band_mm: float = 4.0
+    max_band_mm: float = 6.0
     margin_mm: float = 2.0
     relative: float = 0.25
     iterations: int = 2
