@@ -56,7 +56,8 @@ class RefineConfig:
         margin_mm: strip rows beyond the band on each side (noise statistics), and strip
             columns beyond the CNN line's ends (mm).
         relative: threshold inside the band as a fraction of its robust peak signal.
-        iterations: band re-centring passes.
+        iterations: band re-centring passes (3: with the 6 mm band a wide contact's fit
+            may still move on the second pass; twenty-fourth session).
         max_turn_deg: largest accepted angle change from the CNN line (deg).
         min_pixels: fewest above-threshold band pixels of the strip (after the pooling:
             each stands for ``along_pool`` half-resolution px) for a refit.
@@ -81,7 +82,7 @@ class RefineConfig:
     max_band_mm: float = 6.0
     margin_mm: float = 2.0
     relative: float = 0.25
-    iterations: int = 2
+    iterations: int = 3
     max_turn_deg: float = 8.0
     min_pixels: int = 12
     smooth_sigma_px: float = 0.7
