@@ -163,6 +163,8 @@ def contact_span(plan: PrimitivePlan) -> slice:
 
 
 def slice_plan(plan: PrimitivePlan, span: slice) -> PrimitivePlan:
+    """The samples ``span`` of a plan: object, palms, phase and full-press flags alike."""
+
     def cut(p: PoseTrajectory) -> PoseTrajectory:
         return PoseTrajectory(p.positions_m[span], p.quaternions_xyzw[span])
 

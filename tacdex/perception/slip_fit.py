@@ -520,6 +520,7 @@ def checked_seeds(ap: argparse.ArgumentParser, args: argparse.Namespace) -> list
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m tacdex.perception.slip_fit``: fit a slip network; prints JSON."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", default="100-165", help="scenario seeds, e.g. 100-165")
     ap.add_argument("--n", type=int, default=20, help="episodes per seed")

@@ -21,6 +21,7 @@ def fit_rigid_2d(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def rot(angle: float) -> np.ndarray:
+    """2 x 2 rotation matrix by ``angle`` (rad, counter-clockwise)."""
     c, s = math.cos(angle), math.sin(angle)
     return np.array([[c, -s], [s, c]])
 

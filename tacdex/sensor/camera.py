@@ -45,13 +45,21 @@ class EndOfStream(InputError):
 class Capture(Protocol):
     """The part of ``cv2.VideoCapture`` a camera source uses."""
 
-    def isOpened(self) -> bool: ...  # OpenCV's name
+    def isOpened(self) -> bool:  # OpenCV's name
+        """Whether the source opened."""
+        ...
 
-    def read(self) -> tuple[bool, np.ndarray | None]: ...
+    def read(self) -> tuple[bool, np.ndarray | None]:
+        """(ok, the next BGR frame or None)."""
+        ...
 
-    def get(self, prop: int) -> float: ...
+    def get(self, prop: int) -> float:
+        """A ``cv2.CAP_PROP_*`` property."""
+        ...
 
-    def release(self) -> None: ...
+    def release(self) -> None:
+        """Close the source."""
+        ...
 
 
 @dataclass(frozen=True)

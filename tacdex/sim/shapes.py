@@ -133,6 +133,7 @@ class Box:
 
     @property
     def half(self) -> np.ndarray:
+        """Half extents (m), (x, y, z)."""
         return 0.5 * np.asarray(self.size_m, dtype=np.float64)
 
     def lowest_offset(self, R_SO: np.ndarray) -> float:
@@ -244,10 +245,12 @@ class Cylinder(_PenetrationByRays):
         _check_size("Cylinder.length_m", self.length_m)
 
     def lowest_offset(self, R_SO: np.ndarray) -> float:
+        """Distance (m) from the centre down to the lowest surface point, for rotation R_SO."""
         az = abs(float(R_SO[2, 0]))
         return 0.5 * self.length_m * az + self.radius_m * math.sqrt(max(0.0, 1.0 - az * az))
 
     def lowest_surface_z(self, X_SO: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """z (m) of the lower surface above each (x, y); +inf where the ray misses."""
         p, d = _local_rays(X_SO, x, y)
         lo, hi = _slab(p[0], float(d[0]), 0.5 * self.length_m)
         qlo, qhi = _quadric(p[1], p[2], float(d[1]), float(d[2]), self.radius_m**2)
@@ -256,6 +259,8 @@ class Cylinder(_PenetrationByRays):
         return np.where(lo <= hi, lo, np.inf)
 
     def footprint_below(self, X_SO: np.ndarray, z_max: float) -> np.ndarray | None:
+        """Points (N x 2, m) whose convex hull in the x-y plane holds the part below z_max
+        (None when nothing lies below it)."""
         n_ang, n_len = 96, 33
         ang = np.linspace(0, 2 * np.pi, n_ang, endpoint=False)
         xs = np.linspace(-0.5, 0.5, n_len) * self.length_m
@@ -292,9 +297,11 @@ class Sphere(_PenetrationByRays):
         _check_size("Sphere.radius_m", self.radius_m)
 
     def lowest_offset(self, R_SO: np.ndarray) -> float:
+        """Distance (m) from the centre down to the lowest surface point: the radius."""
         return float(self.radius_m)
 
     def lowest_surface_z(self, X_SO: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """z (m) of the lower surface above each (x, y); +inf where the ray misses."""
         c = X_SO[:3, 3]
         dx = (x - c[0]).astype(np.float32)
         dy = (y - c[1]).astype(np.float32)
@@ -303,6 +310,8 @@ class Sphere(_PenetrationByRays):
         return np.where(h2 >= 0, c[2] - np.sqrt(np.maximum(h2, 0)), np.inf).astype(np.float32)
 
     def footprint_below(self, X_SO: np.ndarray, z_max: float) -> np.ndarray | None:
+        """Points (N x 2, m) whose convex hull in the x-y plane holds the part below z_max
+        (None when nothing lies below it)."""
         c = X_SO[:3, 3]
         h = z_max - (c[2] - self.radius_m)
         if h <= 0:

@@ -167,6 +167,8 @@ class HybridMPC:
         self._plan = None
 
     def step(self, k: int, x: np.ndarray) -> ControlStep:  # pragma: no cover - abstract
+        """The control at step ``k`` of the reference from the measured state ``x``
+        (x, y, theta, p_y: m, m, rad, m)."""
         raise NotImplementedError
 
 

@@ -184,11 +184,13 @@ class FOMController(HybridMPC):
         self.last_window: LinearWindow | None = None
 
     def reset(self) -> None:
+        """Forget the previous plan and every mode family's warm start."""
         super().reset()
         for qp in self.qps:
             qp.reset()
 
     def step(self, k: int, x: np.ndarray) -> ControlStep:
+        """Solve one QP per mode family at step ``k`` from state ``x``; apply the cheapest."""
         t0 = time.perf_counter()
         c0 = time.thread_time()
         b = self.builder

@@ -405,6 +405,7 @@ class LMSController(HybridMPC):
         self.fallback_family = default_family(self.N)
 
     def reset(self) -> None:
+        """Forget the previous plan and the QP's warm start."""
         super().reset()
         self.qp.reset()
 
@@ -416,6 +417,7 @@ class LMSController(HybridMPC):
         return cls, (mirror_modes(sched) if mirrored else sched)
 
     def step(self, k: int, x: np.ndarray) -> ControlStep:
+        """Classify the mode schedule at step ``k`` from state ``x``, then solve its QP."""
         t0 = time.perf_counter()
         c0 = time.thread_time()
         b = self.builder

@@ -124,6 +124,7 @@ class MIQPController(HybridMPC):
             self._bnb = ModeBranchAndBound(b, settings)
 
     def reset(self) -> None:
+        """Forget the previous plan, the seed controller's and the search's warm starts."""
         super().reset()
         if self.seed is not None:
             self.seed.reset()
@@ -139,6 +140,7 @@ class MIQPController(HybridMPC):
         return build_miqp(self.builder, x_nom, u_nom, e0, lin, self.mode_steps, self.cfg.big_m)
 
     def step(self, k: int, x: np.ndarray) -> ControlStep:
+        """Solve the hybrid MPC's mixed-integer QP at step ``k`` from state ``x``."""
         if self.backend_name == "bnb":
             return self._step_bnb(k, x)
         return self._step_external(k, x)

@@ -118,6 +118,7 @@ class ScipBackend:
         return changes
 
     def solve(self, objlimit: float | None) -> tuple[str, np.ndarray | None, float, dict]:
+        """(status, solution or None, objective, info), stopping at ``objlimit`` if given."""
         m = self.m
         if objlimit is not None and np.isfinite(objlimit):
             m.setObjlimit(float(objlimit))
@@ -156,10 +157,12 @@ class GurobiBackend:
         self.cfg = cfg
 
     def update(self, prob: MIQPProblem) -> int:
+        """Hold the step's problem (the model is rebuilt on solve); 0 coefficients changed."""
         self.prob = prob
         return 0
 
     def solve(self, objlimit: float | None) -> tuple[str, np.ndarray | None, float, dict]:
+        """(status, solution or None, objective, info), stopping at ``objlimit`` if given."""
         gp = self.gp
         prob = self.prob
         env = gp.Env(empty=True)

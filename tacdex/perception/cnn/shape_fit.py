@@ -144,6 +144,7 @@ def _accuracy(z: np.ndarray, y: np.ndarray) -> float | None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m tacdex.perception.cnn.shape_fit``: fit the shape row; prints JSON."""
     from tacdex.errors import ConfigError, InputError
     from tacdex.perception.cnn.checkpoint import load_checkpoint, save_checkpoint
     from tacdex.perception.cnn.estimator import SHIPPED

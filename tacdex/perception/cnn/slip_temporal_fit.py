@@ -101,6 +101,7 @@ def collect(
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m tacdex.perception.cnn.slip_temporal_fit``: fit the head; prints JSON."""
     from tacdex.perception.cnn.estimator import TEMPORAL_PATH
     from tacdex.perception.slip_fit import checked_seeds, fit_gru, sequence_accuracy
 
