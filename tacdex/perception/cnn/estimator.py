@@ -92,15 +92,19 @@ SLIP_CLASS_WEIGHTS = (1.0, 1.0, 2.0, 0.5)
 #: called patches, 12 % -> 1 %), as rendered 0.841 -> 0.839
 CONTACT_TYPE_BIAS = (0.0, 0.0, 1.0, 0.0)
 #: the same on noisy images (at and beyond the second of :data:`PRESENCE_NOISE`, linear
-#: from :data:`CONTACT_TYPE_BIAS` at the first): +1.25 on line. Under ``--hard`` the
+#: from :data:`CONTACT_TYPE_BIAS` at the first): +1.5 on line. Under ``--hard`` the
 #: model's line logit falls behind its patch logit on blurred, noisy edges (29 of 900
 #: line frames called patches on development seeds 2003-2005, all within 0.5 of the
 #: line), while true faces and spheres called patches sit lower (99th percentile -0.52).
 #: Chosen on seeds 2000-2005 (12 episodes each, under ``--hard``; the clean images keep
 #: +1) from {1, 1.1, 1.2, 1.25, 1.3, 1.4, 1.5, 1.75, 2, 2.5} by the contact-type accuracy,
 #: flat at 0.780-0.781 over 1.2-1.5 (0.773 at 1): line frames typed line 0.947 -> 0.961,
-#: faces and spheres typed line 0.034 -> 0.038
-CONTACT_TYPE_BIAS_NOISY = (0.0, 0.0, 1.25, 0.0)
+#: faces and spheres typed line 0.034 -> 0.038; +1.25 was chosen. With the shape row
+#: (twenty-third session) and the refinement's wider band (twenty-fourth) the type accuracy
+#: stayed flat up to +1.5 (0.9286 -> 0.9282, mean of the six seeds) while the line
+#: detection rate rose (0.9325 -> 0.9380): +1.5, the largest bias within 0.001 of the best
+#: type accuracy among {1.25, 1.5, 1.75, 2, 2.5, 3}
+CONTACT_TYPE_BIAS_NOISY = (0.0, 0.0, 1.5, 0.0)
 #: the contact model's presence logit above which a frame shows contact, at the image
 #: noise levels :data:`PRESENCE_NOISE` (linear between them, held beyond): on clean
 #: images a faint first touch is more likely than a phantom, on noisy ones the reverse.
