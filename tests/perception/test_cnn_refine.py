@@ -103,3 +103,36 @@ def test_refiner_confirms_no_line_in_the_noise_of_dark_borders():
                 got = uniform.refine(f.rgb, f.rgb_ref, f.mm_per_px, guess, 1.5e-3)
                 false_uniform += got is not None
     assert false_uniform >= 3  # one floor for the whole strip confirms lines of noise
+
+
+def test_a_wide_contact_is_refined_onto_its_centre_line():
+    # a 22.7 mm cylinder pressed 0.95 mm, its axis near the +-90 deg wrap: 7.5 mm wide in
+    # contact, wider than a band capped at 4 mm could hold (the cap before the 24th session)
+    from tacdex.sim import ScriptedPress, render_scripted
+
+    yaw = math.radians(-88.0)
+    press = ScriptedPress("cylinder", (22.7, 37.9), (0.0, 0.0, yaw), press_m=0.95e-3, frames=8)
+    f = render_scripted(press, seed=3)[-1]
+    t = f.contact_line
+    width_m = f.contact_mask.sum() * (f.mm_per_px * 1e-3) ** 2 / t[2]
+    assert width_m > 7e-3
+
+    def refined(config: RefineConfig) -> list[tuple[float, float]]:
+        out = []
+        for sa, so in ((1, 1), (-1, -1), (1, -1), (-1, 1)):
+            guess = LineEstimate(
+                t[0] + sa * math.radians(2.0), t[1] + so * 0.4e-3, t[2], math.radians(0.4), 4e-4
+            )
+            got = LineRefiner(config).refine(f.rgb, f.rgb_ref, f.mm_per_px, guess, width_m)
+            out.append(
+                (math.inf, math.inf)
+                if got is None
+                else line_errors(got.angle_rad, got.offset_m, t[0], t[1])
+            )
+        return out
+
+    for da, do in refined(RefineConfig()):
+        assert math.degrees(da) < 0.5 and do < 0.1e-3
+    # the band cut to 4 mm sees one flank: lines withheld, turned or shifted off
+    capped = refined(RefineConfig(max_band_mm=4.0, iterations=2))
+    assert sum(math.degrees(da) > 1.0 or do > 0.5e-3 for da, do in capped) >= 2
