@@ -27,12 +27,18 @@ the same ``--hard`` look as their episode), as ``tacdex eval`` reports it.
 network's line kept where the image does not confirm it), and ``cnn_unconfirmed_lines``
 counts those withheld lines and their median angle error, beside the confirmed ones'.
 ``--contact`` / ``--slip`` / ``--head`` score candidate CNN checkpoints in place of the
-shipped ones (choose them on development seeds; the reported sets are for figures).
+shipped ones (choose them on development seeds; the reported sets are for figures);
+``--refine KEY=VALUE`` (repeatable) sets a field of the line refinement's
+:class:`~tacdex.perception.cnn.refine.RefineConfig` (``--refine max_band_mm=4 --refine
+iterations=2`` gives the refinement as it was before the twenty-fourth session) and
+``--line-bias-noisy B`` the line bias of noisy frames (the third of
+``CONTACT_TYPE_BIAS_NOISY``; 1.25 before that session).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -41,9 +47,15 @@ import time
 import numpy as np
 import torch
 
+from tacdex.errors import ConfigError
 from tacdex.perception import load_estimator
 from tacdex.perception.cnn.augment import harden_episode
-from tacdex.perception.cnn.estimator import CNNEstimator
+from tacdex.perception.cnn.estimator import (
+    CONTACT_TYPE_BIAS,
+    CONTACT_TYPE_BIAS_NOISY,
+    CNNEstimator,
+)
+from tacdex.perception.cnn.refine import LineRefiner, RefineConfig
 from tacdex.perception.contact import CONTACT_TYPES
 from tacdex.perception.evaluation import (
     CLEAR_FRAMES,
@@ -193,6 +205,26 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return None if a is None or b in (None, 0) else a / b
 
 
+def refine_config(pairs: list[str], parser: argparse.ArgumentParser) -> RefineConfig:
+    """A :class:`RefineConfig` with the ``KEY=VALUE`` fields of ``--refine`` set (each value
+    parsed as its field's type); a bad key or value is a parser error naming it."""
+    fields = {f.name: f for f in dataclasses.fields(RefineConfig)}
+    kw: dict[str, object] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or key not in fields:
+            parser.error(f"--refine {pair!r}: expected KEY=VALUE with KEY one of {sorted(fields)}")
+        kind = type(getattr(RefineConfig(), key))
+        try:
+            kw[key] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
+        except ValueError:
+            parser.error(f"--refine {pair!r}: {value!r} is not a {kind.__name__}")
+    try:
+        return RefineConfig(**kw)
+    except ConfigError as exc:
+        parser.error(f"--refine: {exc}")  # exits
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seed", type=int, default=1000)
@@ -208,7 +240,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--head", default=None, help="temporal slip head .npz (default: the shipped one)"
     )
+    p.add_argument(
+        "--refine",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a RefineConfig field of the CNN's line refinement, e.g. max_band_mm=4 (repeatable)",
+    )
+    p.add_argument(
+        "--line-bias-noisy",
+        type=float,
+        default=None,
+        help="the contact-type line bias of noisy frames (default CONTACT_TYPE_BIAS_NOISY's)",
+    )
     args = p.parse_args(argv)
+    refine = refine_config(args.refine, p)
     torch.set_num_threads(1)
     cases = sample_cases(args.seed, args.n)
     tips = [c.scenario.object == "sphere" for c in cases]
@@ -228,10 +274,18 @@ def main(argv: list[str] | None = None) -> int:
         "episodes": args.n,
         "frames": sum(map(len, normal)),
         "models": {"contact": args.contact, "slip": args.slip, "head": args.head},
+        "refine": dataclasses.asdict(refine),
     }
     models = {"contact_path": args.contact, "slip_path": args.slip, "temporal": args.head or True}
+    noisy = list(CONTACT_TYPE_BIAS_NOISY)
+    if args.line_bias_noisy is not None:
+        noisy[CONTACT_TYPES.index("line")] = args.line_bias_noisy
+    models["type_bias"] = (CONTACT_TYPE_BIAS, tuple(noisy))
+    out["type_bias"] = {"clean": list(CONTACT_TYPE_BIAS), "noisy": noisy}
     cnn = CNNEstimator(**models)
     raw_lines = CNNEstimator(verify_lines=False, **models)
+    for estimator in (cnn, raw_lines):
+        estimator.refiner = LineRefiner(refine)
     for name, eps in (("normal", normal), ("hard", hard)):
         opencv = load_estimator("opencv", args.slip_network)
         (o, o_ang), (c, c_ang) = run(opencv, eps, tips), run(cnn, eps, tips)
