@@ -29,8 +29,9 @@ counts those withheld lines and their median angle error, beside the confirmed o
 ``--contact`` / ``--slip`` / ``--head`` score candidate CNN checkpoints in place of the
 shipped ones (choose them on development seeds; the reported sets are for figures);
 ``--refine KEY=VALUE`` (repeatable) sets a field of the line refinement's
-:class:`~tacdex.perception.cnn.refine.RefineConfig` (``--refine max_band_mm=4 --refine
-iterations=2`` gives the refinement as it was before the twenty-fourth session) and
+:class:`~tacdex.perception.cnn.refine.RefineConfig` (``--refine along_sigma_noisy_px=4``
+gives the refinement as it was before the twenty-fifth session, and with ``--refine
+max_band_mm=4 --refine iterations=2`` before the twenty-fourth) and
 ``--line-bias-noisy B`` the line bias of noisy frames (the third of
 ``CONTACT_TYPE_BIAS_NOISY``; 1.25 before that session).
 """
@@ -206,21 +207,10 @@ def _ratio(a: float | None, b: float | None) -> float | None:
 
 
 def refine_config(pairs: list[str], parser: argparse.ArgumentParser) -> RefineConfig:
-    """A :class:`RefineConfig` with the ``KEY=VALUE`` fields of ``--refine`` set (each value
-    parsed as its field's type); a bad key or value is a parser error naming it."""
-    fields = {f.name: f for f in dataclasses.fields(RefineConfig)}
-    kw: dict[str, object] = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or key not in fields:
-            parser.error(f"--refine {pair!r}: expected KEY=VALUE with KEY one of {sorted(fields)}")
-        kind = type(getattr(RefineConfig(), key))
-        try:
-            kw[key] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
-        except ValueError:
-            parser.error(f"--refine {pair!r}: {value!r} is not a {kind.__name__}")
+    """A :class:`RefineConfig` with the ``KEY=VALUE`` fields of ``--refine`` set; a bad key
+    or value is a parser error naming it."""
     try:
-        return RefineConfig(**kw)
+        return RefineConfig.with_overrides(pairs)
     except ConfigError as exc:
         parser.error(f"--refine: {exc}")  # exits
 

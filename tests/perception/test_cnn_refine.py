@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from tacdex.errors import ConfigError
+from tacdex.perception.cnn.augment import harden_episode
 from tacdex.perception.cnn.refine import LineRefiner, RefineConfig
 from tacdex.perception.contact import LineEstimate
 from tacdex.perception.evaluation import line_errors
@@ -136,3 +137,62 @@ def test_a_wide_contact_is_refined_onto_its_centre_line():
     # the band cut to 4 mm sees one flank: lines withheld, turned or shifted off
     capped = refined(RefineConfig(max_band_mm=4.0, iterations=2))
     assert sum(math.degrees(da) > 1.0 or do > 0.5e-3 for da, do in capped) >= 2
+
+
+def test_settings_from_key_value_overrides():
+    cfg = RefineConfig.with_overrides(["max_band_mm=4", "iterations=2", "adaptive_floor=no"])
+    assert cfg == dataclasses.replace(
+        RefineConfig(), max_band_mm=4.0, iterations=2, adaptive_floor=False
+    )
+    assert RefineConfig.with_overrides([]) == RefineConfig()
+    for bad, named in [
+        ("nope=1", "refine"),
+        ("iterations", "refine"),
+        ("iterations=2.5", "iterations"),
+        ("adaptive_floor=maybe", "adaptive_floor"),
+        ("iterations=0", "iterations"),  # out of the field's own range
+    ]:
+        with pytest.raises(ConfigError) as info:
+            RefineConfig.with_overrides([bad])
+        assert info.value.field == named
+
+
+def test_smoothing_along_the_line_follows_the_image_noise(box_edge_slide):
+    # noisy = 0 (or NaN) refines as along_sigma_px alone does; beyond 1 is clipped to 1;
+    # a noisy frame's longer smoothing changes the fit, and is fitted again on a strip
+    # cut along the first refit: two strips instead of one
+    _, frames = box_edge_slide
+    hard, _ = harden_episode(frames, [], 4.0, np.random.default_rng(0))
+    f = hard[-1]
+    t = f.contact_line
+    guess = LineEstimate(t[0] + math.radians(2.0), t[1] + 0.4e-3, t[2], math.radians(2.0), 4e-4)
+
+    def refined(config: RefineConfig, noisy: float) -> tuple[float, float]:
+        got = LineRefiner(config).refine(f.rgb, f.rgb_ref, f.mm_per_px, guess, 1.5e-3, noisy=noisy)
+        return got.angle_rad, got.offset_m
+
+    both = RefineConfig(along_sigma_px=4.0, along_sigma_noisy_px=8.0)
+    clean = RefineConfig(along_sigma_px=4.0, along_sigma_noisy_px=4.0)
+    assert refined(both, 0.0) == refined(clean, 0.0) == refined(both, math.nan)
+    assert refined(both, 1.0) == refined(both, 3.0) != refined(both, 0.0)
+    assert refined(clean, 1.0) == refined(clean, 0.0)
+    strips = []
+    refiner = LineRefiner(both)
+    cut = refiner._strip
+    refiner._strip = lambda view, line: strips.append(view.along_sigma_px) or cut(view, line)
+    refiner.refine(f.rgb, f.rgb_ref, f.mm_per_px, guess, 1.5e-3, noisy=0.5)
+    assert strips == [6.0, 6.0]  # halfway: the mean of the two lengths, on two strips
+    # and the noisy setting finds the simulator's line on the hardened frames
+    refiner = LineRefiner()
+    errs = []
+    for g in hard[5::3]:
+        tt = g.contact_line
+        off = LineEstimate(
+            tt[0] - math.radians(2.0), tt[1] - 0.4e-3, tt[2], math.radians(2.0), 4e-4
+        )
+        got = refiner.refine(g.rgb, g.rgb_ref, g.mm_per_px, off, 1.5e-3, noisy=1.0)
+        errs.append(line_errors(got.angle_rad, got.offset_m, tt[0], tt[1]))
+    e = np.array(errs)
+    assert np.median(np.degrees(e[:, 0])) < 0.5 and np.median(e[:, 1]) < 0.1e-3
+    with pytest.raises(ConfigError, match="along_sigma_noisy_px"):
+        RefineConfig(along_sigma_noisy_px=0.1)

@@ -344,10 +344,17 @@ class CNNEstimator(Estimator):
         p = e * self._class_weights
         return p / np.maximum(p.sum(axis=1, keepdims=True), 1e-12)
 
+    @staticmethod
+    def noisy(noise: float) -> float:
+        """How noisy a frame of this noise level is, from 0 (clean, at and below the first
+        of :data:`PRESENCE_NOISE`) to 1 (at and beyond the second), linear in between: the
+        weight of the noisy-image settings (type bias, line refinement)."""
+        return float(np.interp(noise, PRESENCE_NOISE, (0.0, 1.0)))
+
     def type_bias(self, noise: float) -> np.ndarray:
         """The offsets of the contact-type logits (none, point, line, patch) for a frame of
         this noise level (see ``type_bias`` of the constructor)."""
-        w = float(np.interp(noise, PRESENCE_NOISE, (0.0, 1.0)))
+        w = self.noisy(noise)
         return (1.0 - w) * self._type_bias[0] + w * self._type_bias[1]
 
     def presence_threshold(self, noise: float) -> float:
@@ -426,13 +433,22 @@ class CNNEstimator(Estimator):
         mm_per_px: float,
         half: np.ndarray,
         ref_half: np.ndarray,
+        noise: float = 0.0,
     ) -> ContactEstimate:
         if self.refiner is None or contact.line is None:
             return contact
         line = contact.line
         width_m = contact.area_mm2 * 1e-6 / max(line.length_m, 1e-4)
         refined = self.refiner.refine(
-            rgb, rgb_ref, mm_per_px, line, width_m, half, ref_half, contact.centroid_px
+            rgb,
+            rgb_ref,
+            mm_per_px,
+            line,
+            width_m,
+            half,
+            ref_half,
+            contact.centroid_px,
+            self.noisy(noise),
         )
         if refined is not None or self.verify_lines:
             contact.line = refined
@@ -481,13 +497,15 @@ class CNNEstimator(Estimator):
             feats = np.concatenate([feats, self._flow.features(half)])
         t1 = time.perf_counter()
         out = self.contact_outputs(x[None])[0]
+        noise = self.pre.noise(feats)
         contact = self._refined(
-            self.decode_contact(out, rgb.shape[:2], mm_per_px, self.pre.noise(feats)),
+            self.decode_contact(out, rgb.shape[:2], mm_per_px, noise),
             rgb,
             rgb_ref,
             mm_per_px,
             half,
             ref_half,
+            noise,
         )
         t2 = time.perf_counter()
         state = None
@@ -540,16 +558,12 @@ class CNNEstimator(Estimator):
             [self.contact_outputs(xs[i : i + batch]) for i in range(0, len(xs), batch)]
         )
         shape = frames[0].shape[:2]
+        noise = [self.pre.noise(fe) for fe in feats]
         contacts = [
             self._refined(
-                self.decode_contact(o, shape, mm_per_px, self.pre.noise(fe)),
-                f,
-                ref,
-                mm_per_px,
-                h,
-                ref_half,
+                self.decode_contact(o, shape, mm_per_px, nz), f, ref, mm_per_px, h, ref_half, nz
             )
-            for o, f, h, fe in zip(outs, frames, halves, feats, strict=True)
+            for o, f, h, nz in zip(outs, frames, halves, noise, strict=True)
         ]
         return contacts, feats
 

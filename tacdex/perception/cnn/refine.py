@@ -13,9 +13,12 @@ relative to the band's own signal over the noise of the strip's outer rows (a fl
 follows the noise, as the OpenCV contact region's): the principal axis of the
 signal-weighted pixels gives the angle, and the ridge between the
 edge's two flanks (:func:`tacdex.perception.line_fit.ridge_offset`) gives the offset.
-Noise, light changes or marker residue outside the band cannot pull the fit. When the band
-holds too little signal, or the refit turns further than ``max_turn_deg`` from the CNN
-line, the image does not confirm the line and :meth:`LineRefiner.refine` says so (None).
+On a noisy image the smoothing along the line is longer (``along_sigma_noisy_px``, with the
+weight :meth:`LineRefiner.refine`'s ``noisy`` gives it), and a confirmed fit is fitted again
+on a strip cut along it. Noise, light changes or marker residue outside the band cannot pull
+the fit. When the band holds too little signal, or the refit turns further than
+``max_turn_deg`` from the CNN line, the image does not confirm the line and
+:meth:`LineRefiner.refine` says so (None).
 
 A CNN line that is off by more than ``max_turn_deg`` (on faint or hard images the
 network's angle can be a dozen degrees out while the image holds the edge plainly) gets a
@@ -29,6 +32,7 @@ a contact that is not a plain edge, and stays withheld.)
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -62,7 +66,18 @@ class RefineConfig:
         min_pixels: fewest above-threshold band pixels of the strip (after the pooling:
             each stands for ``along_pool`` half-resolution px) for a refit.
         smooth_sigma_px: smoothing across the line (half-resolution px).
-        along_sigma_px: smoothing along the line (half-resolution px).
+        along_sigma_px: smoothing along the line (half-resolution px) on a clean image.
+        along_sigma_noisy_px: the same on a noisy one (``noisy`` = 1 in
+            :meth:`LineRefiner.refine`; linear in between): the longer the smoothing along
+            the line, the more of the camera's noise it averages away and the less of the
+            line's ends and bends it resolves, so its best length grows with the noise.
+            A confirmed fit with the longer smoothing is fitted again on a strip cut
+            along it (the smoothing along the first strip pulls the fit towards the CNN
+            line). 8 px chosen on development seeds 2000-2005 under ``--hard`` among 4, 6,
+            8 and 10 by the most of the 30 line figures improved on 4 (20, 9 worse;
+            detection 0.938 -> 0.949, angle p95 1.80 -> 1.51 deg, offset p95 0.372 ->
+            0.288 mm, means of the six; ``benchmarks/cnn_line_replay.py``), the images as
+            rendered all but untouched (twenty-fifth session; ``docs/perception.md``).
         along_pool: after the markers are removed, average the strip's columns (along
             the line) in groups of ``along_pool`` half-resolution px: the smoothing along
             the line leaves little to sample finer, and the fit's cost falls in proportion.
@@ -87,6 +102,7 @@ class RefineConfig:
     min_pixels: int = 12
     smooth_sigma_px: float = 0.7
     along_sigma_px: float = 4.0
+    along_sigma_noisy_px: float = 8.0
     along_pool: int = 2
     adaptive_floor: bool = True
     rescue_turn_deg: float = 30.0
@@ -120,10 +136,40 @@ class RefineConfig:
             raise ConfigError("min_pixels", self.min_pixels, "an integer >= 3")
         if not (isinstance(self.along_pool, int) and 1 <= self.along_pool <= 4):
             raise ConfigError("along_pool", self.along_pool, "an integer in [1, 4]")
-        for name in ("smooth_sigma_px", "along_sigma_px"):
+        for name in ("smooth_sigma_px", "along_sigma_px", "along_sigma_noisy_px"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.3 <= v <= 10):
                 raise ConfigError(name, v, "in [0.3, 10] px")
+
+    @classmethod
+    def with_overrides(cls, pairs: list[str] | tuple[str, ...]) -> RefineConfig:
+        """The default settings with some fields set from ``KEY=VALUE`` strings (each value
+        parsed as its field's type: ``max_band_mm=4``, ``iterations=2``,
+        ``adaptive_floor=false``), as the benchmarks' ``--refine`` options give them.
+
+        Raises:
+            ConfigError: an unknown key, a pair without ``=``, a value of the wrong type,
+                or a value out of its field's range.
+        """
+        default = cls()
+        kw: dict[str, object] = {}
+        for pair in pairs:
+            key, sep, value = pair.partition("=")
+            if not sep or not hasattr(default, key):
+                names = sorted(f.name for f in dataclasses.fields(cls))
+                raise ConfigError("refine", pair, f"KEY=VALUE with KEY one of {names}")
+            kind = type(getattr(default, key))
+            if kind is bool:
+                if value.lower() not in ("1", "true", "yes", "0", "false", "no"):
+                    raise ConfigError(key, value, "true or false")
+                kw[key] = value.lower() in ("1", "true", "yes")
+                continue
+            try:
+                kw[key] = kind(value)
+            except ValueError:
+                what = "an integer" if kind is int else "a number"
+                raise ConfigError(key, value, what) from None
+        return dataclasses.replace(default, **kw)
 
 
 _MIN_FLOOR = 6.0  # lowest noise floor (relative colour difference, 0-1 scale x 255)
@@ -141,6 +187,17 @@ class _Strip(NamedTuple):
     x: np.ndarray  # pixel centres, full-resolution px from the image centre (u)
     y: np.ndarray  # ... (v)
     band_px: float  # half-width of the band around the line (full-resolution px)
+
+
+class _View(NamedTuple):
+    """What every strip of one refinement is cut from."""
+
+    img: np.ndarray  # the frame at half resolution
+    shape: tuple[int, int]  # the full-resolution frame's (H, W)
+    mm_per_px: float  # full-resolution scale
+    width_m: float  # the CNN's contact width across the line (m)
+    centre_px: tuple[float, float] | None  # the contact centroid (u, v px), or None
+    along_sigma_px: float  # smoothing along the line (half-resolution px)
 
 
 class LineRefiner:
@@ -176,6 +233,7 @@ class LineRefiner:
         half: np.ndarray | None = None,
         ref_half: np.ndarray | None = None,
         centre_px: tuple[float, float] | None = None,
+        noisy: float = 0.0,
     ) -> LineEstimate | None:
         """The refined line, or None when the image does not confirm ``line``.
 
@@ -188,40 +246,63 @@ class LineRefiner:
                 (:func:`tacdex.perception.cnn.preprocess.halve`).
             centre_px: the contact centroid (u, v px), centring the strip along the line
                 (default: the foot of the perpendicular from the image centre).
+            noisy: how noisy the image is, from 0 (clean) to 1 (noisy): it sets the
+                smoothing along the line between ``along_sigma_px`` and
+                ``along_sigma_noisy_px`` (clipped to [0, 1]).
         """
         cfg = self.config
         self._reference(rgb_ref, ref_half)
-        img = half if half is not None else _halve(rgb)
-        strip = self._strip(img, rgb.shape[:2], mm_per_px, line, width_m, centre_px)
+        w = min(max(float(noisy), 0.0), 1.0) if math.isfinite(noisy) else 0.0
+        view = _View(
+            half if half is not None else _halve(rgb),
+            rgb.shape[:2],
+            mm_per_px,
+            width_m,
+            centre_px,
+            (1.0 - w) * cfg.along_sigma_px + w * cfg.along_sigma_noisy_px,
+        )
+        strip = self._strip(view, line)
         refined = self._fit(strip, line, mm_per_px, cfg.max_turn_deg)
+        if refined is None:
+            return self._second_chance(view, line, strip)
+        if view.along_sigma_px > cfg.along_sigma_px:
+            # the smoothing runs along the strip's columns, the CNN line, and the longer it
+            # is the more it pulls the fit towards that line: fit again on a strip cut along
+            # the refit (kept when it confirms it)
+            again = self._refit_along(view, refined, line, cfg.max_turn_deg)
+            refined = refined if again is None else again
+        return refined
+
+    def _second_chance(self, view: _View, line: LineEstimate, strip: _Strip) -> LineEstimate | None:
+        """A refit further out than ``max_turn_deg`` for an unsure CNN line, checked on a
+        strip of its own (None: not confirmed)."""
+        cfg = self.config
         sigma_deg = math.degrees(line.angle_std_rad)
         if math.isnan(sigma_deg):
-            return refined
+            return None
         rescue_deg = min(cfg.rescue_turn_deg, cfg.rescue_sigmas * sigma_deg)
-        if refined is not None or rescue_deg <= cfg.max_turn_deg:
-            return refined
-        # the second chance: a refit further out, checked on a strip of its own
-        first = self._fit(strip, line, mm_per_px, rescue_deg)
+        if rescue_deg <= cfg.max_turn_deg:
+            return None
+        first = self._fit(strip, line, view.mm_per_px, rescue_deg)
         if first is None:
             return None
-        # around the refit line, with the CNN's own uncertainties (they set the band)
-        guess = LineEstimate(
-            first.angle_rad, first.offset_m, line.length_m, line.angle_std_rad, line.offset_std_m
-        )
-        strip = self._strip(img, rgb.shape[:2], mm_per_px, guess, width_m, centre_px)
-        return self._fit(strip, guess, mm_per_px, cfg.rescue_agree_deg)
+        return self._refit_along(view, first, line, cfg.rescue_agree_deg)
 
-    def _strip(
-        self,
-        img: np.ndarray,
-        shape: tuple[int, int],
-        mm_per_px: float,
-        line: LineEstimate,
-        width_m: float,
-        centre_px: tuple[float, float] | None,
-    ) -> _Strip:
-        """The colour difference on a strip around ``line``, and where it is above the noise."""
+    def _refit_along(
+        self, view: _View, fit: LineEstimate, line: LineEstimate, max_turn_deg: float
+    ) -> LineEstimate | None:
+        """``fit`` refitted on a strip cut along it (the CNN ``line``'s length and
+        uncertainties set the strip's extent and band), turning at most ``max_turn_deg``."""
+        guess = LineEstimate(
+            fit.angle_rad, fit.offset_m, line.length_m, line.angle_std_rad, line.offset_std_m
+        )
+        return self._fit(self._strip(view, guess), guess, view.mm_per_px, max_turn_deg)
+
+    def _strip(self, view: _View, line: LineEstimate) -> _Strip:
+        """The colour difference on a strip around ``line``, and where it is above the noise
+        (smoothed ``view.along_sigma_px`` half-resolution px along the line)."""
         cfg = self.config
+        img, shape, mm_per_px, width_m, centre_px, along_sigma_px = view
         H, W = shape
         hh, hw = img.shape[:2]
         sx, sy = W / hw, H / hh  # full-resolution px per half-resolution px
@@ -285,7 +366,7 @@ class LineRefiner:
         y = (oy + jj * sa) + ii * ca
         inside = (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1)
         # smoothing mostly along the line (strip columns): noise drops, the edge stays sharp
-        along = cfg.along_sigma_px / pool  # in (pooled) strip columns
+        along = along_sigma_px / pool  # in (pooled) strip columns
         signed = cv2.GaussianBlur(fv, (0, 0), sigmaX=along, sigmaY=cfg.smooth_sigma_px)
         diff = cv2.transform(np.abs(signed), _SUM_CHANNELS)
         diff[~inside] = 0.0
