@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -196,3 +197,37 @@ def test_smoothing_along_the_line_follows_the_image_noise(box_edge_slide):
     assert np.median(np.degrees(e[:, 0])) < 0.5 and np.median(e[:, 1]) < 0.1e-3
     with pytest.raises(ConfigError, match="along_sigma_noisy_px"):
         RefineConfig(along_sigma_noisy_px=0.1)
+
+
+def test_the_refinement_replay_gives_the_estimators_own_lines(monkeypatch):
+    # benchmarks/cnn_line_replay.py re-runs only the refinement on the network's cached,
+    # decoded contacts; its lines must be the ones the estimator reports frame by frame
+    import importlib.util
+    from pathlib import Path
+
+    from tacdex.perception.cnn.estimator import CNNEstimator
+
+    path = Path(__file__).parents[2] / "benchmarks" / "cnn_line_replay.py"
+    spec = importlib.util.spec_from_file_location("cnn_line_replay", path)
+    replay = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "cnn_line_replay", replay)  # for its dataclass
+    spec.loader.exec_module(replay)
+    cnn = CNNEstimator()
+    for hard in (False, True):
+        episodes = replay.rendered(3001, 2, hard)
+        lines = [
+            lf
+            for i, fr in enumerate(episodes)
+            for lf in replay.network_lines(cnn, 3001, i, fr, None)
+        ]
+        got = [e for e, _ in replay.replay(cnn, lines)]
+        want = []
+        for frames in episodes:
+            cnn.reset()
+            for f in frames:
+                line = cnn.estimate(f).contact.line
+                if np.all(np.isfinite(f.contact_line)):
+                    want.append(replay.errors(line, np.asarray(f.contact_line)))
+        assert len(got) == len(want) > 20
+        assert got == want
+        assert sum(e is not None for e in got) > 20
