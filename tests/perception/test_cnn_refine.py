@@ -148,6 +148,7 @@ def test_settings_from_key_value_overrides():
     assert RefineConfig.with_overrides([]) == RefineConfig()
     for bad, named in [
         ("nope=1", "refine"),
+        ("with_overrides=1", "refine"),  # a method, not a setting
         ("iterations", "refine"),
         ("iterations=2.5", "iterations"),
         ("adaptive_floor=maybe", "adaptive_floor"),

@@ -152,11 +152,11 @@ class RefineConfig:
                 or a value out of its field's range.
         """
         default = cls()
+        names = sorted(f.name for f in dataclasses.fields(cls))
         kw: dict[str, object] = {}
         for pair in pairs:
             key, sep, value = pair.partition("=")
-            if not sep or not hasattr(default, key):
-                names = sorted(f.name for f in dataclasses.fields(cls))
+            if not sep or key not in names:
                 raise ConfigError("refine", pair, f"KEY=VALUE with KEY one of {names}")
             kind = type(getattr(default, key))
             if kind is bool:
