@@ -13,15 +13,18 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import math
 import multiprocessing
 import os
+import statistics
 import sys
+import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
-from tacdex.errors import WorkerError
+from tacdex.errors import ConfigError, WorkerError
 
 T = TypeVar("T")
 
@@ -118,3 +121,47 @@ def _exit_now() -> None:
         with contextlib.suppress(Exception):
             stream.flush()
     os._exit(0)
+
+
+def _spin(task: tuple[float, int]) -> float:
+    """Wait until wall-clock time ``task[0]`` (s since the epoch), then run ``task[1]``
+    steps of a pure-Python loop; the loop's duration (s)."""
+    start, n = task
+    delay = start - time.time()
+    if delay > 0:
+        time.sleep(delay)
+    t0 = time.perf_counter()
+    x = 0
+    for i in range(n):
+        x += i * i
+    return time.perf_counter() - t0
+
+
+def cpu_scaling(workers: int = 2, steps: int = 3_000_000, rounds: int = 5) -> float:
+    """How much this host speeds up ``workers`` processes over one, now: the speed-up of
+    ``workers`` copies of a pure-CPU loop run at once in ``workers`` processes over one
+    copy in one (``workers`` on idle, dedicated cores; less on a shared or throttled
+    machine, and no parallel code can beat it there). The median of ``rounds``, each
+    timing one copy alone, then ``workers`` started together, then one alone again (about
+    0.2 s each).
+
+    Benchmarks measure it beside their own speed-ups, which are only comparable between
+    runs on hosts that gave the same.
+    """
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ConfigError("workers", workers, "an integer >= 1")
+    ctx = multiprocessing.get_context("spawn")
+    ratios = []
+    with single_threaded_children(), ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        list(pool.map(_spin, [(0.0, 1)] * workers))  # every process started
+        for _ in range(rounds):
+            # one copy alone before and after the copies together, all from a short sleep
+            # (the host's speed drifts; a loop right after another runs differently)
+            start = time.time() + 0.05  # after every task has reached its process
+            before = pool.submit(_spin, (start, steps)).result()
+            start = time.time() + 0.05
+            together = list(pool.map(_spin, [(start, steps)] * workers))
+            start = time.time() + 0.05
+            after = pool.submit(_spin, (start, steps)).result()
+            ratios.append(workers * 0.5 * (before + after) / max(max(together), 1e-9))
+    return float(statistics.median(ratios)) if ratios else math.nan

@@ -10,8 +10,8 @@ import textwrap
 
 import pytest
 
-from tacdex.errors import WorkerError
-from tacdex.workers import THREAD_ENV, check_not_bootstrapping, run_in_workers
+from tacdex.errors import ConfigError, WorkerError
+from tacdex.workers import THREAD_ENV, check_not_bootstrapping, cpu_scaling, run_in_workers
 
 
 def _square(x: int) -> int:
@@ -95,3 +95,11 @@ def test_a_script_without_a_main_guard_gets_a_clear_error(tmp_path) -> None:
     assert "WorkerError" in done.stderr
     assert 'if __name__ == "__main__":' in done.stderr
     assert "was called while a worker process was starting" in done.stderr  # the workers' own
+
+
+def test_the_hosts_scaling_of_one_process_over_one_is_one() -> None:
+    # the same loop alone and "together" in one process: the ratio is 1 up to the host's
+    # drift between the timings (the two-process figure depends on the host's load)
+    assert 0.7 < cpu_scaling(1, steps=500_000, rounds=3) < 1.3
+    with pytest.raises(ConfigError, match="workers"):
+        cpu_scaling(0)

@@ -6,6 +6,13 @@ two are byte-identical), processes it with the OpenCV and with the CNN estimator
 reads it through a torch DataLoader with 0 and 2 workers. It returns one JSON-serialisable
 dict of absolute figures and ratios against the single-worker baselines of the same run.
 
+``host.cpu_scaling_2_vs_1_before`` / ``_after`` is the speed-up this host gave two
+processes over one on a pure-CPU loop just before and just after the runs
+(:func:`tacdex.workers.cpu_scaling`; 2 on idle, dedicated cores). On a shared virtual
+machine it drifts within seconds (1.23 and 1.53 around one run on the development host, 1.93
+and 1.89 around the next): where the two differ, or fall well under 2, the 2-worker speed-ups
+of that run say more about the host than about the code.
+
 Rates are given overall (wall time of the whole call, worker start-up included: about a
 second to spawn and import per pool) and steady-state (``steady_*``: after each worker's
 first result, which is what a long run sees); the loader is timed on its second pass.
@@ -153,6 +160,10 @@ def bench_dataset(args: argparse.Namespace | None = None) -> dict[str, Any]:
         "config": config.to_dict(),
         "image": list(config.sensor_config().shape),
     }
+    from tacdex.workers import cpu_scaling
+
+    # what two processes get from this host (2 on idle, dedicated cores), around the runs
+    host = {"cpu_scaling_2_vs_1_before": cpu_scaling(2)}
     with tempfile.TemporaryDirectory(prefix="tacdex-bench-") as tmp:
         gen: dict[str, Any] = {}
         manifests = {}
@@ -219,6 +230,8 @@ def bench_dataset(args: argparse.Namespace | None = None) -> dict[str, Any]:
         )
         out["loader"] = load
         out["cpu"] = _cpu_costs(config, root, keys)
+    host["cpu_scaling_2_vs_1_after"] = cpu_scaling(2)
+    out["host"] = host
     out["goals"] = {
         "generation_speedup_2_vs_1_ge_1.7": gen["speedup_2_vs_1"] >= 1.7,
         "generation_steady_speedup_2_vs_1_ge_1.7": (gen["steady_speedup_2_vs_1"] or 0.0) >= 1.7,
