@@ -174,8 +174,12 @@ def mean_of(per_seed: dict[str, dict]) -> dict[str, float | None]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", default="2000-2005", help="eval seeds, A-B or A,B,...")
-    p.add_argument("--n", type=int, default=12, help="episodes per seed")
+    p.add_argument(
+        "--seeds",
+        default="2000-2005",
+        help="eval seeds, A-B or A,B,... (default 2000-2005, the development seeds)",
+    )
+    p.add_argument("--n", type=int, default=12, help="episodes per seed (default 12)")
     p.add_argument("--hard", action="store_true", help="the eval's --hard corruption")
     p.add_argument("--opencv", action="store_true", help="also run the OpenCV estimator")
     p.add_argument(
@@ -183,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=[],
         metavar="KEY=VALUE[,KEY=VALUE]",
-        help="a refinement setting to replay beside the shipped one (repeatable)",
+        help="RefineConfig fields to replay beside the shipped settings, e.g. "
+        "along_sigma_noisy_px=4 (repeatable: one setting each)",
     )
     args = p.parse_args(argv)
     try:
