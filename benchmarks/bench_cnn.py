@@ -66,6 +66,7 @@ from tacdex.perception.evaluation import (
     true_contact_type,
 )
 from tacdex.perception.scenarios import render_case, render_clear, sample_cases
+from tacdex.perception.scoring import error_stats
 from tacdex.sim.frame import TactileFrame
 
 
@@ -114,15 +115,9 @@ def run(
             phase_events += event.partial_phase
             phase_early += event.early and event.partial_phase
 
-    def stats(v: list[float]) -> dict[str, float | None]:
-        return {
-            "median": float(np.median(v)) if v else None,
-            "p95": float(np.percentile(v, 95)) if v else None,
-        }
-
     summary = {
-        "line_angle_err_deg": stats(ang),
-        "line_offset_err_mm": stats(off),
+        "line_angle_err_deg": error_stats(ang),
+        "line_offset_err_mm": error_stats(off),
         "line_detection_rate": None if not line_frames else 1 - missed / line_frames,
         "slip_accuracy": float(np.trace(conf) / conf.sum()),
         "partial_before_gross": None if not events else early / events,

@@ -46,6 +46,7 @@ from tacdex.perception.cnn.refine import LineRefiner, RefineConfig
 from tacdex.perception.contact import ContactEstimate
 from tacdex.perception.evaluation import CLEAR_FRAMES, line_errors
 from tacdex.perception.scenarios import render_case, render_clear, sample_cases
+from tacdex.perception.scoring import error_stats
 from tacdex.perception.slip_fit import parse_seeds
 from tacdex.sim.frame import TactileFrame
 
@@ -118,21 +119,14 @@ def network_lines(
     return out
 
 
-def stats(values: list[float]) -> dict[str, float | None]:
-    """Median and 95th percentile (None for no values)."""
-    if not values:
-        return {"median": None, "p95": None}
-    return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95))}
-
-
 def figures(found: list[tuple[float, float] | None], causes: list[str] | None) -> dict:
     """Detection rate, error statistics and (``causes``) the misses by cause."""
     hits = [e for e in found if e is not None]
     out = {
         "line_frames": len(found),
         "line_detection_rate": len(hits) / len(found) if found else None,
-        "line_angle_err_deg": stats([a for a, _ in hits]),
-        "line_offset_err_mm": stats([o for _, o in hits]),
+        "line_angle_err_deg": error_stats([a for a, _ in hits]),
+        "line_offset_err_mm": error_stats([o for _, o in hits]),
     }
     if causes is not None:
         out["misses"] = {c: causes.count(c) for c in CAUSES}

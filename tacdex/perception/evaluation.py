@@ -26,7 +26,7 @@ from tacdex.perception.contact import CONTACT_TYPES
 from tacdex.perception.estimator import Estimator, OpenCVEstimator
 from tacdex.perception.families import slip_network_used
 from tacdex.perception.scenarios import render_case, render_clear, sample_cases
-from tacdex.perception.scoring import contact_types, line_errors
+from tacdex.perception.scoring import contact_types, error_stats, line_errors
 from tacdex.sim.frame import SlipState, TactileFrame
 
 #: no-contact frames rendered per episode (the object held clear of the gel)
@@ -160,13 +160,6 @@ def slip_event(truth: Sequence[int], estimate: Sequence[int]) -> SlipEvent | Non
     )
 
 
-def _stats(values: list[float]) -> dict[str, float | None]:
-    if not values:
-        return {"median": None, "p95": None}
-    a = np.asarray(values)
-    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95))}
-
-
 def _f1(conf: np.ndarray, cls: int) -> float:
     tp = conf[cls, cls]
     fp = conf[:, cls].sum() - tp
@@ -226,8 +219,8 @@ def evaluate(
         "seed": seed,
         "episodes": n,
         "frames": total,
-        "line_angle_err_deg": _stats(acc.angle),
-        "line_offset_err_mm": _stats(acc.offset),
+        "line_angle_err_deg": error_stats(acc.angle),
+        "line_offset_err_mm": error_stats(acc.offset),
         "line_frames": acc.line_frames,
         "line_detection_rate": None
         if acc.line_frames == 0

@@ -2,7 +2,8 @@
 
 One rule for each, on arrays (scalars work too), shared by ``tacdex eval`` (frame by
 frame, :mod:`tacdex.perception.evaluation`) and the report of ``tacdex dataset process``
-(a whole dataset at once, :mod:`tacdex.datasets.report`), so both count the same thing.
+(a whole dataset at once, :mod:`tacdex.datasets.report`), so both count the same thing;
+and the eval's summary of line errors (:func:`error_stats`), which its benchmarks share.
 """
 
 from __future__ import annotations
@@ -33,6 +34,14 @@ def line_errors(
     flip = np.abs(d - wrapped) > math.pi / 2
     off = np.where(flip, -np.asarray(est_offset, np.float64), est_offset)
     return np.abs(wrapped), np.abs(off - np.asarray(gt_offset, np.float64))
+
+
+def error_stats(values: list[float] | np.ndarray) -> dict[str, float | None]:
+    """``{"median", "p95"}`` of errors, as ``tacdex eval`` reports them (None for none)."""
+    if len(values) == 0:
+        return {"median": None, "p95": None}
+    a = np.asarray(values, np.float64)
+    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95))}
 
 
 def contact_types(

@@ -7,7 +7,7 @@ import numpy as np
 from tacdex.datasets.estimators import CONTACT_TYPES as RESULT_CODES
 from tacdex.datasets.report import true_contact_types
 from tacdex.perception.evaluation import true_contact_type
-from tacdex.perception.scoring import contact_types, line_errors
+from tacdex.perception.scoring import contact_types, error_stats, line_errors
 from tacdex.sim.frame import SlipState
 
 
@@ -59,3 +59,12 @@ def test_eval_and_processing_report_type_the_same_frames_alike(box_edge_slide):
     report = [RESULT_CODES[c] for c in true_contact_types(truth)]
     assert report == [true_contact_type(f, tip=False) for f in frames]
     assert "line" in report
+
+
+def test_error_stats_are_the_median_and_the_interpolated_95th_percentile():
+    # order statistics of 1, 2, 3, 4: the median halfway between 2 and 3; the 95th
+    # percentile at position 0.95 x 3 = 2.85, i.e. 3 + 0.85 (4 - 3)
+    got = error_stats([4.0, 1.0, 3.0, 2.0])
+    assert got["median"] == 2.5
+    assert abs(got["p95"] - 3.85) < 1e-12
+    assert error_stats([]) == {"median": None, "p95": None}
