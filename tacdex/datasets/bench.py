@@ -144,6 +144,7 @@ def bench_dataset(args: argparse.Namespace | None = None) -> dict[str, Any]:
     from tacdex.datasets.estimators import EstimatorFamily
     from tacdex.datasets.generate import generate_dataset
     from tacdex.datasets.process import process_dataset
+    from tacdex.workers import cpu_scaling
 
     config = GeneratorConfig(
         seed=int(_opt(args, "seed")),
@@ -160,8 +161,6 @@ def bench_dataset(args: argparse.Namespace | None = None) -> dict[str, Any]:
         "config": config.to_dict(),
         "image": list(config.sensor_config().shape),
     }
-    from tacdex.workers import cpu_scaling
-
     # what two processes get from this host (2 on idle, dedicated cores), around the runs
     host = {"cpu_scaling_2_vs_1_before": cpu_scaling(2)}
     with tempfile.TemporaryDirectory(prefix="tacdex-bench-") as tmp:
