@@ -304,8 +304,7 @@ class _Execution:
         self.E = np.eye(4)
         if located is not None and task.primitive != "push":
             # the palms go where the touch found the box (its planar pose)
-            X_plan0 = Timeline(slice_plan(plan, span), 1.0, 1.0).object(0.0)
-            self.E = correction(X_plan0, located[0], 1.0, planar=True)
+            self.E = correction(self.tl.object(0.0), located[0], 1.0, planar=True)
         self.dt = 1.0 / wcfg.sensor_hz  # sensor period (s)
         self.dt_ctrl = world.dt_s  # control tick = physics step (s)
         self.back = config.standoff_m + 0.004

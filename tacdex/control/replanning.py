@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from tacdex.control.loop_parts import touch_scale
-from tacdex.control.placements import PlanarPose
+from tacdex.control.placements import Box, PlanarPose, face_rotation
 from tacdex.control.tasks import Task
 from tacdex.sim.transforms import invert
 
@@ -58,19 +58,22 @@ def located_start(X_WO: np.ndarray, face: int) -> PlanarPose:
     """The planar pose on ``face`` of a box found at ``X_WO`` (4 x 4): its centre's (x, y)
     and its yaw (an estimate need not be exactly level, unlike
     :meth:`PlanarPose.from_rotation`)."""
-    from tacdex.control.placements import face_rotation
-
     m = X_WO[:3, :3] @ face_rotation(face).T
     return PlanarPose(float(X_WO[0, 3]), float(X_WO[1, 3]), math.atan2(m[1, 0], m[0, 0]), face)
 
 
+def located_box(task: Task, X_WO: np.ndarray, size_m: tuple[float, ...]) -> tuple[Box, PlanarPose]:
+    """The box found at ``X_WO`` (4 x 4) with extents ``size_m`` (m), of the task's mass, and
+    its planar pose on the task's start face (:func:`located_start`)."""
+    box = Box(tuple(float(v) for v in size_m), task.box.mass_kg)
+    return box, located_start(X_WO, task.start.face)
+
+
 def replanned_push(task: Task, X_WO: np.ndarray, size_m: tuple[float, ...]) -> Task:
     """The push re-planned from the box found at ``X_WO`` (4 x 4) with extents ``size_m``."""
-    from tacdex.control.placements import Box
     from tacdex.control.primitives import push_plan
 
-    box = Box(tuple(float(v) for v in size_m), task.box.mass_kg)
-    start = located_start(X_WO, task.start.face)
+    box, start = located_box(task, X_WO, size_m)
     return Task("push", box, start, task.goal, push_plan(box, start, task.goal))
 
 
@@ -121,7 +124,6 @@ def replanned_pivot(
     that the box lands on the goal (a box of another size or pose lands elsewhere), and
     the palms ride it rigidly from where they touch it.
     """
-    from tacdex.control.placements import Box
     from tacdex.control.primitives.pivot import PIVOT_DIRECTIONS, pivot_direction, pivot_plan
     from tacdex.control.primitives.trajectory import PoseTrajectory, PrimitivePlan
 
@@ -130,9 +132,7 @@ def replanned_pivot(
     moved = objs[-1, :2, 3] - objs[0, :2, 3]
     direction = max(PIVOT_DIRECTIONS, key=lambda k: float(pivot_direction(start0, k)[:2] @ moved))
     if located is not None:
-        X_WO, size = located
-        box = Box(tuple(float(v) for v in size), box0.mass_kg)
-        start = located_start(X_WO, start0.face)
+        box, start = located_box(task, *located)
     else:
         d = pivot_direction(start0, direction)
         scale = touch_scale(task, surface)
