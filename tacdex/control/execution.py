@@ -51,6 +51,7 @@ from tacdex.control.loop_parts import (
     tz,
 )
 from tacdex.control.placements import down_face
+from tacdex.control.primitives.trajectory import PrimitivePlan
 from tacdex.control.replanning import (
     PROBE_CONFIG,
     PROBED,
@@ -285,8 +286,7 @@ class _Execution:
         plan = task.plan
         self.n = n = len(plan.palms)
         self.palms = [SimPalm(world, j) for j in range(n)]
-        span = contact_span(plan)
-        self.tl = Timeline(slice_plan(plan, span), config.speed_m_s, config.turn_rate_rad_s)
+        self.tl = self._timeline(plan)
         self.shifts = [tz(x, y, 0.0) for x, y in view_shifts(plan, task.box)]
         self.k = k = wcfg.face_stiffness_n_per_m
         self.force_plan = PLANNED_FORCE_N[task.primitive]
@@ -343,6 +343,14 @@ class _Execution:
         self.s = 0.0  # time along the plan (s)
         self.replanned_at = 0  # the sensor frame of the last push re-plan
         self.floor = [0.0] * n  # least press depth per palm (m), set every sensor frame
+
+    def _timeline(self, plan: PrimitivePlan) -> Timeline:
+        """The timeline of ``plan``'s part in contact (:func:`contact_span`) at the
+        configured speeds."""
+        config = self.config
+        return Timeline(
+            slice_plan(plan, contact_span(plan)), config.speed_m_s, config.turn_rate_rad_s
+        )
 
     def run(self) -> ExecutionResult:
         """Tick until the settle phase ends (or an abort, the tick cap, ``max_frames``)."""
@@ -487,11 +495,7 @@ class _Execution:
                     for j in range(n)
                 ]
                 self.task = replanned_pivot(task, surface, X_now, self.located)
-                self.tl = Timeline(
-                    slice_plan(self.task.plan, contact_span(self.task.plan)),
-                    config.speed_m_s,
-                    config.turn_rate_rad_s,
-                )
+                self.tl = self._timeline(self.task.plan)
                 self.shifts, self.surface, self.E = [np.eye(4)] * n, [0.0] * n, np.eye(4)
                 self.counts["replan"] += 1
             self.state, self.t_state = "press", tf
