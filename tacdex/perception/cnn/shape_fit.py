@@ -61,14 +61,14 @@ def _collect_seed(seed: int, n: int, contact_path: str | None) -> Collected:
         tip = case.scenario.object == "sphere"
         for look, episode in enumerate((frames, hard)):
             # the eval's own truth: point or patch, the frames in contact that are not lines
-            types = [true_contact_type(f, tip) for f in episode]
-            kept = [f for f, t in zip(episode, types, strict=True) if t in ("point", "patch")]
+            types = ((f, true_contact_type(f, tip)) for f in episode)
+            kept = [(f, t) for f, t in types if t in ("point", "patch")]
             if not kept:
                 continue
-            x = np.stack([est.contact_inputs(f.rgb, f.rgb_ref) for f in kept])
+            x = np.stack([est.contact_inputs(f.rgb, f.rgb_ref) for f, _ in kept])
             with torch.no_grad():
                 feats.append(model.hidden(torch.from_numpy(x)).double().numpy())
-            labels += [int(t == "point") for t in types if t in ("point", "patch")]
+            labels += [int(t == "point") for _, t in kept]
             looks += [look] * len(kept)
     width = int(model.config["hidden"])
     h = np.concatenate(feats) if feats else np.zeros((0, width))
