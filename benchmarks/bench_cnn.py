@@ -50,7 +50,7 @@ import torch
 
 from tacdex.errors import ConfigError
 from tacdex.perception import load_estimator
-from tacdex.perception.cnn.augment import harden_episode
+from tacdex.perception.cnn.augment import harden_eval_episode
 from tacdex.perception.cnn.estimator import (
     CONTACT_TYPE_BIAS,
     CONTACT_TYPE_BIAS_NOISY,
@@ -247,11 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     clear = {"normal": [render_clear(c, CLEAR_FRAMES) for c in cases], "hard": []}
     hard = []
     for i, (c, frames) in enumerate(zip(cases, normal, strict=True)):
-        radius_px = c.sensor.marker_radius_mm / frames[0].mm_per_px
         # one look for the episode and its clear frames, as tacdex eval --hard draws it
-        h, hc = harden_episode(
-            frames, clear["normal"][i], radius_px, np.random.default_rng([args.seed, i, 99])
-        )
+        h, hc = harden_eval_episode(c, args.seed, i, frames, clear["normal"][i])
         hard.append(h)
         clear["hard"].append(hc)
     out: dict[str, object] = {

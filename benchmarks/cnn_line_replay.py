@@ -40,12 +40,12 @@ import torch
 
 from tacdex.errors import ConfigError
 from tacdex.perception import load_estimator
-from tacdex.perception.cnn.augment import harden_episode
+from tacdex.perception.cnn.augment import harden_eval_episode
 from tacdex.perception.cnn.estimator import CNNEstimator
 from tacdex.perception.cnn.refine import LineRefiner, RefineConfig
 from tacdex.perception.contact import ContactEstimate
-from tacdex.perception.evaluation import CLEAR_FRAMES, line_errors
-from tacdex.perception.scenarios import render_case, render_clear, sample_cases
+from tacdex.perception.evaluation import line_errors
+from tacdex.perception.scenarios import render_case, sample_cases
 from tacdex.perception.scoring import error_stats
 from tacdex.perception.slip_fit import parse_seeds
 from tacdex.sim.frame import TactileFrame
@@ -74,12 +74,8 @@ def rendered(seed: int, n: int, hard: bool) -> list[list[TactileFrame]]:
     out = []
     for i, case in enumerate(sample_cases(seed, n)):
         frames = render_case(case)
-        if hard:  # one look for the episode and its clear frames, as tacdex eval draws it
-            clear = render_clear(case, CLEAR_FRAMES)
-            radius_px = case.sensor.marker_radius_mm / frames[0].mm_per_px
-            frames, _ = harden_episode(
-                frames, clear, radius_px, np.random.default_rng([seed, i, 99])
-            )
+        if hard:  # the look tacdex eval --hard draws (its clear frames leave these the same)
+            frames, _ = harden_eval_episode(case, seed, i, frames)
         out.append(frames)
     return out
 

@@ -29,7 +29,7 @@ import json
 import numpy as np
 from slip_weights import flagged_early, record_episodes, replay
 
-from tacdex.perception.cnn.augment import harden_frames
+from tacdex.perception.cnn.augment import harden_eval_episode
 from tacdex.perception.cnn.estimator import CNNEstimator
 from tacdex.perception.cnn.slip_temporal import PARTIAL_WEIGHT, SLIPPING_WEIGHT
 from tacdex.perception.scenarios import render_case, sample_cases
@@ -65,9 +65,8 @@ def record(
         for seed in seeds:
             for i, case in enumerate(sample_cases(seed, episodes)):
                 frames = render_case(case)
-                radius_px = case.sensor.marker_radius_mm / frames[0].mm_per_px
                 yield frames
-                yield harden_frames(frames, radius_px, np.random.default_rng([seed, i, 99]))
+                yield harden_eval_episode(case, seed, i, frames)[0]
 
     return record_episodes(CNNEstimator(slip_path=slip, temporal=head or True), both_looks())
 

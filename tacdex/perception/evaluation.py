@@ -201,10 +201,9 @@ def evaluate(
         fr = render_case(case)
         clear = render_clear(case, CLEAR_FRAMES)
         if hard:
-            from tacdex.perception.cnn.augment import harden_episode
+            from tacdex.perception.cnn.augment import harden_eval_episode
 
-            radius_px = case.sensor.marker_radius_mm / fr[0].mm_per_px
-            fr, clear = harden_episode(fr, clear, radius_px, np.random.default_rng([seed, i, 99]))
+            fr, clear = harden_eval_episode(case, seed, i, fr, clear)
         _episode(acc, fr, i, est, tip=case.scenario.object == "sphere")
         acc.clear_frames += len(clear)
         acc.false_contacts += false_contacts(est, clear)

@@ -22,12 +22,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from tacdex.errors import ConfigError
 from tacdex.sim.config import check_range
+
+if TYPE_CHECKING:
+    from tacdex.perception.scenarios import EvalCase
 
 _PAD = 32
 #: share of each frame's markers that the ``--hard`` look paints out
@@ -299,3 +303,14 @@ def harden_episode(
     """
     both = harden_frames(list(frames) + list(clear), marker_radius_px, rng)
     return both[: len(frames)], both[len(frames) :]
+
+
+def harden_eval_episode(
+    case: EvalCase, seed: int, episode: int, frames: list, clear: list | tuple = ()
+) -> tuple[list, list]:
+    """``tacdex eval --hard``'s look for episode ``episode`` of ``seed``: its ``frames``
+    and no-contact ``clear`` frames (rendered from ``case``) under :func:`harden_episode`, with the
+    case's marker radius and the eval's generator ``default_rng([seed, episode, 99])``.
+    The episode's frames come out the same with or without the clear ones."""
+    radius_px = case.sensor.marker_radius_mm / frames[0].mm_per_px
+    return harden_episode(frames, clear, radius_px, np.random.default_rng([seed, episode, 99]))
