@@ -3,9 +3,10 @@
 Frames: a simulated GelSlim 3.0 sequence (427 x 320 px, ~590 markers, noisy image
 options), a box edge pressed and slid. Each stage is timed over every frame, repeated
 (``markers``, ``contact`` and ``slip`` are the stages ``tacdex eval`` reports, ``slip``
-with the default learned classifier); the baseline, measured in the same run on the same
-frames, is ``cv2.SimpleBlobDetector`` for marker detection (the common choice in GelSight
-code).
+with the default learned classifier), alone and inside the whole estimator
+(``in_estimator_ms_per_frame``, from its own ``Estimate.latency_ms``); the baseline,
+measured in the same run on the same frames, is ``cv2.SimpleBlobDetector`` for marker
+detection (the common choice in GelSight code).
 
     python benchmarks/bench_perception.py [--repeats 5]
 """
@@ -107,7 +108,13 @@ def main() -> None:
         lambda ct: slip.update(ct[0], ct[1]), list(zip(contacts, tracks, strict=True)), args.repeats
     )
     est = OpenCVEstimator()
-    total_ms = _median_ms(lambda r: est.estimate_images(r, ref, 0.106), rgbs, args.repeats)
+    in_pipeline: dict[str, list[float]] = {}
+
+    def whole(r):  # the estimator as a user calls it; keeps its own per-stage wall times
+        for k, v in est.estimate_images(r, ref, 0.106).latency_ms.items():
+            in_pipeline.setdefault(k, []).append(v)
+
+    total_ms = _median_ms(whole, rgbs, args.repeats)
     stages = {
         "marker_detection": detect,
         "marker_tracking": track_ms,
@@ -125,6 +132,11 @@ def main() -> None:
                 "load_average_1min": os.getloadavg()[0],
                 "latency_ms_per_frame": {k: v[0] for k, v in stages.items()},
                 "cpu_ms_per_frame": {k: v[1] for k, v in stages.items()},
+                # the same stages inside the whole estimator (its own Estimate.latency_ms,
+                # wall time): a stage timed alone runs warm, one after another they do not
+                "in_estimator_ms_per_frame": {
+                    k: float(np.median(v)) for k, v in in_pipeline.items()
+                },
                 "baseline": {
                     "name": "cv2.SimpleBlobDetector",
                     "marker_detection_ms": baseline[0],
