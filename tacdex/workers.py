@@ -19,7 +19,7 @@ import os
 import statistics
 import sys
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
@@ -163,5 +163,12 @@ def cpu_scaling(workers: int = 2, steps: int = 3_000_000, rounds: int = 5) -> fl
             together = list(pool.map(_spin, [(start, steps)] * workers))
             start = time.time() + 0.05
             after = pool.submit(_spin, (start, steps)).result()
-            ratios.append(workers * 0.5 * (before + after) / max(max(together), 1e-9))
+            ratios.append(round_speedup(before, together, after))
     return float(statistics.median(ratios)) if ratios else math.nan
+
+
+def round_speedup(before_s: float, together_s: Sequence[float], after_s: float) -> float:
+    """One round of :func:`cpu_scaling`: the work of ``len(together_s)`` copies over the
+    time the slowest of them took, against one copy's mean time alone before and after
+    (s): the number of copies when they ran as fast together as alone."""
+    return len(together_s) * 0.5 * (before_s + after_s) / max(max(together_s), 1e-9)

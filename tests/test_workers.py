@@ -3,6 +3,7 @@ naming the cause, never a pool that waits forever."""
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -11,7 +12,13 @@ import textwrap
 import pytest
 
 from tacdex.errors import ConfigError, WorkerError
-from tacdex.workers import THREAD_ENV, check_not_bootstrapping, cpu_scaling, run_in_workers
+from tacdex.workers import (
+    THREAD_ENV,
+    check_not_bootstrapping,
+    cpu_scaling,
+    round_speedup,
+    run_in_workers,
+)
 
 
 def _square(x: int) -> int:
@@ -97,9 +104,16 @@ def test_a_script_without_a_main_guard_gets_a_clear_error(tmp_path) -> None:
     assert "was called while a worker process was starting" in done.stderr  # the workers' own
 
 
-def test_the_hosts_scaling_of_one_process_over_one_is_one() -> None:
-    # the same loop alone and "together" in one process: the ratio is 1 up to the host's
-    # drift between the timings (the two-process figure depends on the host's load)
-    assert 0.7 < cpu_scaling(1, steps=500_000, rounds=3) < 1.3
+def test_a_round_of_the_hosts_scaling_counts_the_copies_the_host_ran_at_full_speed() -> None:
+    # the closed form: copies as fast together as alone give their number; the slowest
+    # copy sets the time of the pair; one copy against itself gives one
+    assert round_speedup(1.0, [1.0, 1.0], 1.0) == 2.0
+    assert round_speedup(0.9, [1.0, 2.0], 1.1) == 1.0
+    assert round_speedup(1.0, [1.0], 1.0) == 1.0
+    assert round_speedup(1.0, [1.0], 1.2) == pytest.approx(1.1)  # a drifting host
+    # the real measurement (its value follows the host's load, so only its kind is checked
+    # here; benchmarks/bench_dataset.py reports it)
+    r = cpu_scaling(1, steps=200_000, rounds=2)
+    assert math.isfinite(r) and r > 0
     with pytest.raises(ConfigError, match="workers"):
         cpu_scaling(0)
