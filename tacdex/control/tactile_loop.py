@@ -64,14 +64,21 @@ def palm_estimator() -> OpenCVEstimator:
     ``docs/measurements.md``). Retuning the loop for it is left to a later change.
     For the same reason it keeps the slip network over the frame features
     (``SlipConfig(network="frame")``): the marker-reading network, the default elsewhere,
-    reports more slip on the palms and made the pivot worse (seventh session).
+    reports more slip on the palms and made the pivot worse (seventh session). And it keeps
+    the slip state on the contact's own region at every noise level
+    (``ContactConfig(slip_smooth_sigma_px=None)``; the default elsewhere gives noisy images
+    a coarser region for the slip state, twenty-sixth session): the palms' half-resolution
+    images with the ``--noise`` preset measure 3.6-7.6 in the noise figure that switches it
+    on (``ContactEstimate.noise``, one grasp trial), about its first level, and the loop
+    was tuned without it.
     """
     from tacdex.perception.contact import ContactConfig
     from tacdex.perception.estimator import OpenCVEstimator
     from tacdex.perception.slip import SlipConfig
 
     return OpenCVEstimator(
-        contact=ContactConfig(adaptive_floor=False), slip=SlipConfig(network="frame")
+        contact=ContactConfig(adaptive_floor=False, slip_smooth_sigma_px=None),
+        slip=SlipConfig(network="frame"),
     )
 
 

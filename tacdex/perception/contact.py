@@ -23,7 +23,7 @@ from tacdex.errors import ConfigError
 from tacdex.perception.io import reference_key, validate_mm_per_px, validate_pair
 from tacdex.perception.line_fit import ridge_offset, wrap_line_angle
 from tacdex.perception.markers import MarkerDetectorConfig, blob_stats, detect_markers_with_mask
-from tacdex.perception.order_stats import noise_floor, quantile
+from tacdex.perception.order_stats import MAD_TO_STD, median_mad, quantile
 
 CONTACT_TYPES: tuple[str, ...] = ("none", "point", "line", "patch")
 _SUM_CHANNELS = np.ones((1, 3), np.float32)
@@ -38,6 +38,18 @@ class ContactConfig:
         marker_dilate_px: growth (full-resolution px) of the marker mask left out of the
             difference.
         smooth_sigma_px: Gaussian smoothing of the difference (reduced px).
+        slip_smooth_sigma_px: on a noisy image, the smoothing (reduced px) of a second,
+            coarser region, the one the slip state reads (:attr:`ContactEstimate.steady`,
+            cut on a grid of half the reduced one's resolution): it takes in more of the
+            contact's markers and changes less with the noise, while the contact's geometry
+            keeps the finer region. Between the two :attr:`noise_levels` this smoothing
+            goes linearly from ``smooth_sigma_px`` to ``slip_smooth_sigma_px``
+            (:meth:`ContactDetector.slip_smoothing_px`); no second region below the first.
+            None: no second region at any noise level.
+        noise_levels: the difference's noise (:attr:`ContactEstimate.noise`) up to which an
+            image counts as clean and from which it counts as noisy. The simulator's eval
+            images (noise up to 5 grey levels) measure 0.4-4.5, those of ``tacdex eval
+            --hard`` 10-20.
         threshold_sigmas: threshold in robust noise units of the difference.
         min_threshold: lowest threshold (relative colour difference, 0-1 scale x 255).
         relative: threshold as a fraction of the peak difference (keeps the region to the
@@ -58,6 +70,8 @@ class ContactConfig:
     scale: int = 2
     marker_dilate_px: int = 1
     smooth_sigma_px: float = 1.0
+    slip_smooth_sigma_px: float | None = 6.0
+    noise_levels: tuple[float, float] = (6.0, 10.0)
     threshold_sigmas: float = 6.0
     min_threshold: float = 6.0
     relative: float = 0.25
@@ -78,6 +92,17 @@ class ContactConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(name, v, "a finite number >= 0")
+        v = self.slip_smooth_sigma_px
+        if v is not None and not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+            raise ConfigError("slip_smooth_sigma_px", v, "a finite number >= 0, or None")
+        lv = self.noise_levels
+        if not (
+            isinstance(lv, tuple)
+            and len(lv) == 2
+            and all(isinstance(x, int | float) and math.isfinite(x) for x in lv)
+            and 0 <= lv[0] < lv[1]
+        ):
+            raise ConfigError("noise_levels", lv, "a pair (clean, noisy) with 0 <= clean < noisy")
         if not (isinstance(self.min_cells, int) and self.min_cells >= 1):
             raise ConfigError("min_cells", self.min_cells, "an integer >= 1")
         if not (math.isfinite(self.line_elongation) and self.line_elongation > 1):
@@ -122,7 +147,14 @@ class ContactEstimate:
     """Contact geometry of one frame.
 
     ``mask_small`` is the region on the reduced grid (``scale`` px per cell); :attr:`mask`
-    gives it at full resolution (H x W bool).
+    gives it at full resolution (H x W bool). ``noise`` is the robust standard deviation
+    of the difference's noise where the gel has its typical brightness (the difference's
+    units: a colour difference relative to the local brightness, 0-255 scale, summed over
+    the channels; :meth:`ContactDetector.region`). On a noisy image ``steady`` is the
+    same contact cut again from a more smoothed difference on a coarser grid
+    (``slip_smooth_sigma_px`` of :class:`ContactConfig`): a larger region that changes
+    less with the noise, which the slip state reads; None on a clean image, and where
+    either region finds no contact (the slip state and the contact then agree on it).
     """
 
     contact: bool
@@ -136,6 +168,8 @@ class ContactEstimate:
     scale: int
     shape: tuple[int, int]
     core_small: np.ndarray | None = None
+    noise: float = math.nan
+    steady: ContactEstimate | None = None
 
     @property
     def mask(self) -> np.ndarray:
@@ -207,6 +241,15 @@ class _Reference(NamedTuple):
     gain: np.ndarray  # 255 / local brightness, float32
     valid: np.ndarray  # 1 away from the reference's markers, 0 on them, float32
     noise: np.ndarray  # the difference's noise relative to its median level (gain / median)
+    gain_half: np.ndarray  # ``gain`` and ``noise`` on the half grid (see ``_half``)
+    noise_half: np.ndarray
+
+
+def _half(a: np.ndarray) -> np.ndarray:
+    """2 x 2 block means of a reduced-grid array (its whole blocks): the grid of the
+    second region, ``ContactEstimate.steady``."""
+    h2, w2 = a.shape[0] // 2, a.shape[1] // 2
+    return cv2.resize(a[: 2 * h2, : 2 * w2], (w2, h2), interpolation=cv2.INTER_AREA)
 
 
 class ContactDetector:
@@ -223,6 +266,23 @@ class ContactDetector:
         self.signed = np.zeros((0, 0, 3), np.float32)
         #: core region of the last call (reduced grid, bool)
         self.core = np.zeros((0, 0), bool)
+        #: the difference's noise in the last call to :meth:`region` (see ``noise`` of
+        #: :class:`ContactEstimate`)
+        self.noise = math.nan
+
+    def slip_smoothing_px(self, noise: float) -> float | None:
+        """The smoothing (reduced px) of the second region, the one the slip state reads,
+        for an image whose difference has this noise (:attr:`ContactEstimate.noise`).
+
+        None for no second region: a clean image, a NaN figure or ``slip_smooth_sigma_px``
+        None. Linear from ``smooth_sigma_px`` at the first of ``noise_levels`` to
+        ``slip_smooth_sigma_px`` at the second, held beyond.
+        """
+        cfg = self.config
+        if cfg.slip_smooth_sigma_px is None or not noise > cfg.noise_levels[0]:
+            return None
+        w = float(np.interp(noise, cfg.noise_levels, (0.0, 1.0)))
+        return cfg.smooth_sigma_px + w * (cfg.slip_smooth_sigma_px - cfg.smooth_sigma_px)
 
     def _reduce(self, img: np.ndarray) -> np.ndarray:
         s = self.config.scale
@@ -255,7 +315,8 @@ class ContactDetector:
             # brightness normalisation amplifies it where the gel is dark (vignetted
             # corners, the far side of uneven light) and damps it where the gel is bright
             noise = (gain / float(np.median(gain))).astype(np.float32)
-            self._ref_proc = _Reference(ref, gain, self._valid(None, rgb_ref), noise)
+            valid = self._valid(None, rgb_ref)
+            self._ref_proc = _Reference(ref, gain, valid, noise, _half(gain), _half(noise))
             self._ref_key = key
         return self._ref_proc
 
@@ -269,18 +330,28 @@ class ContactDetector:
         are summed over the channels. ``marker_mask`` (H x W uint8, non-zero on markers of
         ``rgb``) is computed when not given.
         """
-        return self._difference(rgb, self._reference(rgb_ref), marker_mask)
+        fv, valid, gain = self._unsmoothed(rgb, self._reference(rgb_ref), marker_mask)
+        return self._sum(self._smoothed(fv, valid, gain, self.config.smooth_sigma_px))
 
-    def _difference(
+    def _unsmoothed(
         self, rgb: np.ndarray, reference: _Reference, marker_mask: np.ndarray | None
-    ) -> np.ndarray:
-        ref, gain, valid_ref, _ = reference
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(signed difference, marker-free weights, gain) on the reduced grid, unsmoothed:
+        the image minus the reference (H' x W' x 3 float32 grey levels, zero on markers of
+        either), the weights (1 clear of markers, 0 on them) and the reference's gain."""
+        ref, gain, valid_ref = reference.reduced, reference.gain, reference.valid
         valid = self._valid(marker_mask, rgb)
         np.multiply(valid, valid_ref, out=valid)
-        s = max(self.config.smooth_sigma_px, 0.5)
         valid3 = cv2.merge((valid, valid, valid))
         fv = cv2.subtract(self._reduce(rgb), ref, dtype=cv2.CV_32F)
         cv2.multiply(fv, valid3, dst=fv)
+        return fv, valid, gain
+
+    @staticmethod
+    def _smoothed(fv: np.ndarray, valid: np.ndarray, gain: np.ndarray, sigma: float) -> np.ndarray:
+        """The signed difference smoothed by ``sigma`` reduced px (at least 0.5) over the
+        marker-free cells (normalised convolution) and normalised by the brightness."""
+        s = max(sigma, 0.5)
         d = cv2.GaussianBlur(fv, (0, 0), s)
         wsum = cv2.GaussianBlur(valid, (0, 0), s)
         # marker holes are filled from a coarser scale (normalised convolution at two
@@ -300,25 +371,35 @@ class ContactDetector:
         cv2.max(wsum, 1e-3, dst=wsum)
         g = cv2.divide(gain, wsum)
         cv2.multiply(d, cv2.merge((g, g, g)), dst=d)
-        self.signed = d
-        return cv2.transform(np.abs(d), _SUM_CHANNELS)
+        return d
+
+    def _sum(self, signed: np.ndarray) -> np.ndarray:
+        """Keep ``signed`` as :attr:`signed` and return its absolute values summed over the
+        channels (the difference the region is cut from)."""
+        self.signed = signed
+        return cv2.transform(np.abs(signed), _SUM_CHANNELS)
 
     def region(self, diff: np.ndarray, noise: np.ndarray | None = None) -> tuple[np.ndarray, float]:
         """Binary contact region (uint8 0/1, reduced grid) and its raw-fill fraction.
 
         The noise floor is ``threshold_sigmas`` robust standard deviations of the
-        difference. ``noise`` (reduced grid; the reference's gain over its median) is the
-        difference's noise level cell by cell relative to the typical one: the floor is
-        then measured on ``diff / noise`` and scaled back by ``noise``, so it stands the
-        same number of noise units above the noise everywhere (a constant false-alarm
-        rate: higher in dark, vignetted corners, lower on the bright gel). None: one
-        floor for the whole image.
+        difference above its median. The argument ``noise`` (reduced grid; the
+        reference's gain over its median) is the difference's noise level cell by cell
+        relative to the typical one: the floor is then measured on ``diff / noise`` and
+        scaled back by ``noise``, so it stands the same number of noise units above the
+        noise everywhere (a constant false-alarm rate: higher in dark, vignetted corners,
+        lower on the bright gel). None: one floor for the whole image. The robust
+        standard deviation (where the gel has its typical brightness) is kept as the
+        attribute :attr:`noise`.
         """
         cfg = self.config
         sub = diff[::3, ::3]
         if noise is not None:
             sub = sub / noise[::3, ::3]
-        z_floor = noise_floor(sub.ravel(), cfg.threshold_sigmas)
+        med, mad = median_mad(sub.ravel())
+        self.noise = MAD_TO_STD * mad
+        # as order_stats.noise_floor, to the bit
+        z_floor = med + cfg.threshold_sigmas * MAD_TO_STD * mad
         floor = max(cfg.min_threshold, z_floor)
         if noise is None:
             floor_map: float | np.ndarray = floor
@@ -369,18 +450,63 @@ class ContactDetector:
         cfg = self.config
         h, w = rgb.shape[:2]
         reference = self._reference(rgb_ref)
-        diff = self._difference(rgb, reference, marker_mask)
-        noise = reference.noise if cfg.adaptive_floor else None
-        small, fill = self.region(diff, noise)
+        fv, valid, gain = self._unsmoothed(rgb, reference, marker_mask)
+        noise_map = reference.noise if cfg.adaptive_floor else None
+        diff = self._sum(self._smoothed(fv, valid, gain, cfg.smooth_sigma_px))
+        est = self._contact(diff, noise_map, (h, w), mm_per_px, cfg.scale)
+        est.noise = self.noise
+        sigma = self.slip_smoothing_px(est.noise)
+        if sigma is not None and est.contact:
+            kept = self.signed, self.core, self.noise  # "of the last call": the contact's own
+            steady = self._steady(fv, valid, reference, sigma, (h, w), mm_per_px)
+            self.signed, self.core, self.noise = kept
+            # the slip state and the contact agree on whether there is one
+            est.steady = steady if steady.contact else None
+        return est
+
+    def _steady(
+        self,
+        fv: np.ndarray,
+        valid: np.ndarray,
+        reference: _Reference,
+        sigma: float,
+        shape: tuple[int, int],
+        mm_per_px: float,
+    ) -> ContactEstimate:
+        """The contact cut again on a grid of half the reduced one's resolution (2 x 2
+        block means of its cells), from the difference smoothed by ``sigma`` reduced px in
+        all: the block mean's own smoothing (a 2-cell box, 0.5 cell standard deviation)
+        and a Gaussian on the half grid. Its line's offset is the region's centre line's
+        (no ridge fit: the slip state reads the line's angle only)."""
+        s_half = math.sqrt(max(sigma * sigma - 0.25, 0.0)) / 2
+        signed = self._smoothed(_half(fv), _half(valid), reference.gain_half, s_half)
+        noise = reference.noise_half if self.config.adaptive_floor else None
+        return self._contact(
+            self._sum(signed), noise, shape, mm_per_px, 2 * self.config.scale, ridge=False
+        )
+
+    def _contact(
+        self,
+        diff: np.ndarray,
+        noise_map: np.ndarray | None,
+        shape: tuple[int, int],
+        mm_per_px: float,
+        scale: int,
+        ridge: bool = True,
+    ) -> ContactEstimate:
+        """The contact region cut from ``diff`` (a grid of ``scale`` px a cell) and its
+        geometry (:attr:`signed` holds the signed difference ``diff`` was summed from;
+        ``ridge`` False: a line's offset is the region's centre line's)."""
+        cfg = self.config
+        small, fill = self.region(diff, noise_map)
         mom = cv2.moments(small, binaryImage=True)
-        area_px = float(mom["m00"]) * cfg.scale**2
+        area_px = float(mom["m00"]) * scale**2
         area_mm2 = area_px * mm_per_px**2
-        if mom["m00"] < cfg.min_cells or area_mm2 < cfg.min_area_mm2:
+        # ``min_cells`` counts cells of the reduced grid
+        if mom["m00"] * (scale / cfg.scale) ** 2 < cfg.min_cells or area_mm2 < cfg.min_area_mm2:
             empty = np.zeros_like(small)
-            return ContactEstimate(
-                False, "none", None, 0.0, 0.0, None, None, empty, cfg.scale, (h, w)
-            )
-        return self._geometry(small, mom, fill, (h, w), mm_per_px)
+            return ContactEstimate(False, "none", None, 0.0, 0.0, None, None, empty, scale, shape)
+        return self._geometry(small, mom, fill, shape, mm_per_px, scale, ridge)
 
     def _geometry(
         self,
@@ -389,9 +515,11 @@ class ContactDetector:
         fill: float,
         shape: tuple[int, int],
         mm_per_px: float,
+        scale: int,
+        ridge: bool = True,
     ) -> ContactEstimate:
         cfg = self.config
-        s = cfg.scale
+        s = scale
         h, w = shape
         m00 = mom["m00"]
         # reduced pixel (i, j) covers full-res pixels s*i .. s*i+s-1: centre s*i + (s-1)/2
@@ -421,7 +549,7 @@ class ContactDetector:
             pu = xs * s + (s - 1) / 2 - cu
             pv = ys * s + (s - 1) / 2 - cv
             t_n = -sa * pu + ca * pv
-            t0 = ridge_offset(self.signed[ys, xs], t_n, near_px=1.5 * s)
+            t0 = ridge_offset(self.signed[ys, xs], t_n, near_px=1.5 * s) if ridge else 0.0
             offset = (-sa * (cu - x0) + ca * (cv - y0) + t0) * m_px
             proj = pu * ca + pv * sa
             length_px = float(proj.max() - proj.min()) + s

@@ -349,9 +349,14 @@ class SlipDetector:
         """Slip state of the current frame from its contact and tracked markers.
 
         ``contact_motion_px`` is the image motion (du, dv) of the contact's imprint over the
-        last ``window`` frames (e.g. :func:`~tacdex.perception.contact.contact_motion`);
-        without it the region centroid's shift is used.
+        last ``window`` frames, when measured elsewhere; without it the region centroid's
+        shift is used. On a noisy image the state is read
+        from the contact's steadier region (:attr:`ContactEstimate.steady
+        <tacdex.perception.contact.ContactEstimate>`, when the contact detector gives one):
+        frame to frame it holds the contact's markers more steadily.
         """
+        if contact.steady is not None:
+            contact = contact.steady
         est = self._update(contact, track, contact_motion_px)
         self._last = est.state
         est.state = self._confirm(est.state)

@@ -217,7 +217,8 @@ def test_estimates_degrade_smoothly_with_noise():
 def _full_scale_difference(det: ContactDetector, rgb, ref, marker_mask) -> np.ndarray:
     """The difference image by its definition: normalised convolution at sigma and 3 sigma
     on the reduced grid, both blurs at that grid's full resolution."""
-    ref_s, gain, valid_ref, _ = det._reference(ref)
+    r = det._reference(ref)
+    ref_s, gain, valid_ref = r.reduced, r.gain, r.valid
     valid = det._valid(marker_mask, rgb) * valid_ref
     s = max(det.config.smooth_sigma_px, 0.5)
     fv = (det._reduce(rgb).astype(np.float32) - ref_s.astype(np.float32)) * valid[:, :, None]
