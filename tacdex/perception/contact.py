@@ -23,7 +23,7 @@ from tacdex.errors import ConfigError
 from tacdex.perception.io import reference_key, validate_mm_per_px, validate_pair
 from tacdex.perception.line_fit import ridge_offset, wrap_line_angle
 from tacdex.perception.markers import MarkerDetectorConfig, blob_stats, detect_markers_with_mask
-from tacdex.perception.order_stats import MAD_TO_STD, median_mad, quantile
+from tacdex.perception.order_stats import quantile, robust_floor
 
 CONTACT_TYPES: tuple[str, ...] = ("none", "point", "line", "patch")
 _SUM_CHANNELS = np.ones((1, 3), np.float32)
@@ -396,10 +396,7 @@ class ContactDetector:
         sub = diff[::3, ::3]
         if noise is not None:
             sub = sub / noise[::3, ::3]
-        med, mad = median_mad(sub.ravel())
-        self.noise = MAD_TO_STD * mad
-        # as order_stats.noise_floor, to the bit
-        z_floor = med + cfg.threshold_sigmas * MAD_TO_STD * mad
+        z_floor, self.noise = robust_floor(sub.ravel(), cfg.threshold_sigmas)
         floor = max(cfg.min_threshold, z_floor)
         if noise is None:
             floor_map: float | np.ndarray = floor

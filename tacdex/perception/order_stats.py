@@ -43,8 +43,14 @@ def noise_floor(values: np.ndarray, sigmas: float) -> float:
     """``sigmas`` robust standard deviations above the median of a 1-D array of noise
     samples: median + sigmas x :data:`MAD_TO_STD` x the median absolute deviation; 0 for an
     empty array."""
+    return robust_floor(values, sigmas)[0]
+
+
+def robust_floor(values: np.ndarray, sigmas: float) -> tuple[float, float]:
+    """(:func:`noise_floor`, the robust standard deviation it stands on: :data:`MAD_TO_STD`
+    x the median absolute deviation) of a 1-D array of noise samples; (0, 0) if empty."""
     med, mad = median_mad(values)
-    return med + sigmas * MAD_TO_STD * mad
+    return med + sigmas * MAD_TO_STD * mad, MAD_TO_STD * mad
 
 
 def median(values: np.ndarray) -> float:

@@ -350,10 +350,10 @@ class SlipDetector:
 
         ``contact_motion_px`` is the image motion (du, dv) of the contact's imprint over the
         last ``window`` frames, when measured elsewhere; without it the region centroid's
-        shift is used. On a noisy image the state is read
-        from the contact's steadier region (:attr:`ContactEstimate.steady
-        <tacdex.perception.contact.ContactEstimate>`, when the contact detector gives one):
-        frame to frame it holds the contact's markers more steadily.
+        shift is used. On a noisy image the state is read from the contact's coarser
+        region (:attr:`ContactEstimate.steady <tacdex.perception.contact.ContactEstimate>`,
+        when the contact detector gives one): it takes in more of the contact's markers,
+        and fewer of them change with the noise.
         """
         if contact.steady is not None:
             contact = contact.steady

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from tacdex.perception.order_stats import median, noise_floor, quantile
+from tacdex.perception.order_stats import median, noise_floor, quantile, robust_floor
 
 
 @pytest.mark.parametrize("n", [1, 2, 11, 3811, 4740])
@@ -46,3 +46,14 @@ def test_noise_floor_is_median_plus_k_robust_sigmas():
     # 1.4826 MAD estimates a Gaussian's standard deviation: mu + k sigma within 2 %
     assert noise_floor(x, 6.0) == pytest.approx(3.0 + 6.0 * 2.0, rel=0.02)
     assert noise_floor(np.zeros(0, np.float32), 6.0) == 0.0
+
+
+def test_robust_floor_gives_the_floor_and_the_standard_deviation_it_stands_on():
+    rng = np.random.default_rng(5)
+    x = rng.normal(3.0, 2.0, 20001).astype(np.float32)
+    floor, std = robust_floor(x, 6.0)
+    assert floor == noise_floor(x, 6.0)  # the same number, to the bit
+    mad = np.median(np.abs(x - np.median(x)))
+    assert std == pytest.approx(1.4826 * mad, rel=1e-6)
+    assert std == pytest.approx(2.0, rel=0.02)  # the Gaussian's sigma
+    assert robust_floor(np.zeros(0, np.float32), 6.0) == (0.0, 0.0)
