@@ -152,8 +152,8 @@ class SlipConfig:
             which also reads every contact marker and estimates the slipping share
             (:attr:`SlipEstimate.slip_fraction`), or ``frame``, over the frame features
             only. ``markers`` is the more accurate on ``tacdex eval``: development seeds
-            300-304 mean 0.938 against 0.932 (seventeenth session; seeds 0-5 in the
-            seventh: 0.931 against 0.923). The tactile loop keeps ``frame``
+            300-304 mean 0.953 against 0.932 (twenty-seventh session's refit on seeds
+            100-299; 0.938 for the network it replaced). The tactile loop keeps ``frame``
             (:func:`tacdex.control.tactile_loop.palm_estimator`): it was tuned with it,
             and ``markers`` made its pivot worse (0.74 against 0.79 success over 100
             trials, seventh session).
