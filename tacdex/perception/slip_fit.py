@@ -25,26 +25,29 @@ state and slipping share, and fits one of:
 default (the adaptive noise floor); the shipped fits used one floor for the whole image (a
 marker network refit with it scored the same: see ``docs/measurements.md``).
 
-The shipped files were made with exactly those commands. The marker network's was run in
-the twenty-seventh session, on today's regions: 143,461 contact frames, about 20 min to
-render on two cores and 31 min to fit on one thread of a busy host; on development seeds
-300-304 / 305-309 of ``tacdex eval`` (``--n 20``) it scored 0.953 / 0.954 against the
-network it replaced (seeds 100-165, 1600 steps, fitted before the seventeenth session):
-0.938 / 0.942. The other two were made before the seventeenth session made the contact
-stage's reduced grid whole blocks: the regions, and so the features, have changed a little
-since, and a refit gives a slightly different network (the frame one refit: 0.929 against
-the shipped 0.932 on development seeds 300-304, so the shipped files stay). The settings
-were chosen on seeds 118-125 with the rest for fitting (per-frame accuracy of the network
-alone, no filter rule): the frame-feature GRU (16 units, 400 steps of 256 contacts) gave
-0.921-0.932 over three initialisation seeds, the logistic model 0.89; the marker-reading
-GRU (32 units, encoder 32, 1600 steps of 64 contacts, share weight 1) 0.931-0.944 (rows
-then in fixed px units, within 10 % of the pitch units shipped, on these full-resolution
-frames), but 0.930 without the share loss, and no better with a wider network (48 units,
-encoder 64) or a share weight of 3. Fed the simulator's true slipping share as an extra
-feature, the frame-feature GRU reaches 0.98 (0.97 with 0.05 of noise on it): how well the
-markers tell the share is what limits it. On three times the seeds (100-299) the marker
-network gained on the development seeds, the more with twice the steps (see
-``docs/measurements.md``, twenty-seventh session).
+The shipped files were made with those commands. The marker network's (twenty-seventh
+session, on today's regions) was made by the functions the command runs, not by the command
+in one go: :func:`collect_samples` ten seeds at a time over seeds 100-299 (143,461 contact
+frames, about 20 min on two cores), joined, then :func:`fit_marker_gru` with 3200
+iterations (31 min on one thread of a busy host); the fit depends on the contacts' order,
+not on their numbers (two joins numbering them apart gave the same weights, array for
+array). On development seeds 300-304 / 305-309 of ``tacdex eval`` (``--n 20``) it scored
+0.953 / 0.954 against the network it replaced (seeds 100-165, 1600 steps, fitted before the
+seventeenth session): 0.938 / 0.942. The other two were made before the seventeenth session
+made the contact stage's reduced grid whole blocks: the regions, and so the features, have
+changed a little since, and a refit gives a slightly different network (the frame one
+refit: 0.929 against the shipped 0.932 on development seeds 300-304, so the shipped files
+stay). The settings were chosen on seeds 118-125 with the rest for fitting (per-frame
+accuracy of the network alone, no filter rule): the frame-feature GRU (16 units, 400 steps
+of 256 contacts) gave 0.921-0.932 over three initialisation seeds, the logistic model 0.89;
+the marker-reading GRU (32 units, encoder 32, 1600 steps of 64 contacts, share weight 1)
+0.931-0.944 (rows then in fixed px units, within 10 % of the pitch units shipped, on these
+full-resolution frames), but 0.930 without the share loss, and no better with a wider
+network (48 units, encoder 64) or a share weight of 3. Fed the simulator's true slipping
+share as an extra feature, the frame-feature GRU reaches 0.98 (0.97 with 0.05 of noise on
+it): how well the markers tell the share is what limits it. On three times the seeds
+(100-299) the marker network gained on the development seeds, the more with twice the steps
+(see ``docs/measurements.md``, twenty-seventh session).
 """
 
 from __future__ import annotations

@@ -197,6 +197,26 @@ def test_fit_learns_what_only_the_markers_reveal_and_is_deterministic():
                        train.marker_rows, train.marker_counts)))  # fmt: skip
 
 
+def test_fit_depends_on_the_order_of_the_contacts_not_their_numbers():
+    """Samples joined part by part number their contacts apart (``collect_seeds`` offsets
+    each part's); any numbering in the same order gives the same weights."""
+    train = _marker_task(0, contacts=12)
+    renumbered = SlipSamples(
+        train.x, train.y, 3 * train.contacts + 5, train.fraction,
+        train.marker_rows, train.marker_counts,
+    )  # fmt: skip
+    a = fit_marker_gru(train, hidden=4, encoder=4, iterations=4, batch=8, seed=1)
+    b = fit_marker_gru(renumbered, hidden=4, encoder=4, iterations=4, batch=8, seed=1)
+    for name in ("w_m1", "w_in", "w_hh", "w_out", "w_frac"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    shuffled = SlipSamples(
+        train.x, train.y, (train.contacts * 7) % 12, train.fraction,
+        train.marker_rows, train.marker_counts,
+    )  # fmt: skip
+    c = fit_marker_gru(shuffled, hidden=4, encoder=4, iterations=4, batch=8, seed=1)
+    assert not np.array_equal(a.w_m1, c.w_m1)  # another order of the contacts: other draws
+
+
 def test_marker_file_round_trip_and_the_older_format(tmp_path):
     m = _random_marker_gru(5)
     m.save(tmp_path / "m.npz")
